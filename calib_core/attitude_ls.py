@@ -42,23 +42,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ._decimate import (
-    Blocks,
-    Fit,
-    Layout,
-    assemble_result,
-    batch_covariance,
-    cluster_ids,
-    d_matrix,
-    empty_fit,
-    make_blocks,
-    orbit_period_s,
-    prior_scale_for,
-    ring_current_axis_by_sample,
-    robust_keep,
-    with_model_check,
-)
+from ._assemble import assemble_result
+from ._blocks import Blocks, cluster_ids, make_blocks, orbit_period_s
+from ._companion import Fit, Layout, d_matrix, empty_fit, robust_keep, with_model_check
+from ._covariance import batch_covariance, prior_scale_for
 from ._lsq import solve_with_prior
+from ._ring_current import ring_current_axis_by_sample
 from .context import Context, EstimationInputError
 from .frames import matvec
 from .result import EstimateResult
@@ -210,7 +199,7 @@ def _fit(
     """Iteratively reweighted linear least squares; covariance by batch means.
 
     The fit is repeated once with the prior information scaled by the measured correlation
-    inflation (:func:`calib_core._decimate.prior_scale_for`), so that the weak prior weighs
+    inflation (:func:`calib_core._covariance.prior_scale_for`), so that the weak prior weighs
     against the data's real information; this changes only directions the data hardly
     determine.
     """

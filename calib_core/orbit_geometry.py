@@ -40,8 +40,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import stats
 
-from ._decimate import ring_current_axis_teme
 from ._lsq import LsqSolution, solve_with_prior
+from ._ring_current import ring_current_axis_teme
 from .constants import TWO_PI
 from .context import Context
 from .ephemeris import orbit_phase_rad
@@ -472,7 +472,7 @@ def _field_proportional(
     factors, non-orthogonality, misalignment of the mounting or the attitude) and the nearly
     uniform ring-current field. Fit them in the magnetometer frame on a subset of the window
     samples, r(t) = B_m(t) - B_ref(t) = D_hat . B_ref(t) + q_hat . d(t) + c_mode(t) + noise
-    (a full 3x3 D_hat; q_hat nT along the dipole axis d, as ``_decimate`` co-estimates it; a
+    (a full 3x3 D_hat; q_hat nT along the dipole axis d, as ``twostep`` co-estimates it; a
     polynomial per mode and axis absorbing the bias), and return each row's window mean of
     e = D_hat . B_ref + q_hat . d: the same linear solve applied to it gives the bias shift
     such errors cause, which is added to sigma. IGRF-14 is used here only to size an error,

@@ -51,24 +51,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ._decimate import (
-    RING_CURRENT_PRIOR_NT,
-    Blocks,
-    Fit,
-    Layout,
-    assemble_result,
-    batch_covariance,
-    cluster_ids,
-    d_matrix,
-    empty_fit,
-    make_blocks,
-    orbit_period_s,
-    prior_scale_for,
-    ring_current_axis_by_sample,
-    robust_keep,
-    with_model_check,
-)
+from ._assemble import assemble_result
+from ._blocks import Blocks, cluster_ids, make_blocks, orbit_period_s
+from ._companion import Fit, Layout, d_matrix, empty_fit, robust_keep, with_model_check
+from ._covariance import batch_covariance, prior_scale_for
 from ._lsq import solve_with_prior
+from ._ring_current import RING_CURRENT_PRIOR_NT, ring_current_axis_by_sample
 from .context import Context
 from .result import EstimateResult
 
@@ -284,7 +272,7 @@ def _fit(data: _Data, layout: Layout, ctx: Context) -> Fit:
     """Centred linear step, then robust Gauss-Newton; covariance by batch means.
 
     The Gauss-Newton fit is repeated once with the prior information scaled by the measured
-    correlation inflation (:func:`calib_core._decimate.prior_scale_for`), so that the weak prior
+    correlation inflation (:func:`calib_core._covariance.prior_scale_for`), so that the weak prior
     weighs against the data's real information; this changes only directions the data hardly
     determine.
     """

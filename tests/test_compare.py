@@ -10,12 +10,9 @@ from functools import cache
 import numpy as np
 import pytest
 
-from calib_core._decimate import (
-    batch_covariance,
-    cluster_ids,
-    make_blocks,
-    ring_current_axis_teme,
-)
+from calib_core._blocks import cluster_ids, make_blocks
+from calib_core._covariance import batch_covariance
+from calib_core._ring_current import ring_current_axis_teme
 from calib_core.config import EstimationConfig
 from calib_core.estimate import estimate, estimate_all
 from calib_core.igrf import dipole_axis_ecef

@@ -1,0 +1,204 @@
+"""The parameter layout and fit record shared by the companion estimators.
+
+``twostep`` and ``attitude_ls`` estimate one bias (3, magnetometer frame, nT) per group, the
+symmetric scale matrix D (six terms, dimensionless), a small rotation omega (rad, model check
+of ``attitude_ls`` only) and the ring-current field q (nT); :class:`Layout` orders them and
+:class:`Fit` carries a solution to :func:`calib_core._assemble.assemble_result`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ._blocks import Blocks
+from ._covariance import Covariance
+from ._ring_current import RING_CURRENT_PRIOR_NT
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+IntArray = NDArray[np.intp]
+
+#: order of the six independent terms of a symmetric 3x3 matrix D
+D_TERMS = ("xx", "yy", "zz", "xy", "xz", "yz")
+_D_INDEX = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+#: a-priori 1-sigma of each term of D (dimensionless): a weak bound (fluxgate scale and
+#: non-orthogonality errors are typically below 1e-2) that only regularises undetermined terms
+D_PRIOR = 0.1
+#: orbit-long batches a bias group needs before its sigma can be trusted (3 parameters + 2)
+
+def d_matrix(d: FloatArray) -> FloatArray:
+    """Symmetric 3x3 matrix from its six terms (xx, yy, zz, xy, xz, yz)."""
+    out = np.zeros((3, 3))
+    for k, (i, j) in enumerate(_D_INDEX):
+        out[i, j] = out[j, i] = d[k]
+    return out
+
+
+def d_sigma_matrix(cov_d: FloatArray) -> FloatArray:
+    """1-sigma of each term of D as a symmetric 3x3 matrix, from the (6, 6) covariance."""
+    return d_matrix(np.sqrt(np.clip(np.diag(cov_d), 0.0, None)))
+
+
+def robust_keep(z: FloatArray, clip_sigma: float) -> BoolArray:
+    """Rows whose standardised residuals (K,) or (K, q) all lie within ``clip_sigma`` robust
+    sigmas (1.4826 x median absolute deviation, per column) of the column median."""
+    zz = z.reshape(z.shape[0], -1)
+    med = np.median(zz, axis=0)
+    dev = np.abs(zz - med)
+    robust = 1.4826 * np.median(dev, axis=0)
+    return np.asarray(np.all(dev <= clip_sigma * robust, axis=1), dtype=bool)
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Unknowns: one bias (3) per group (a mode label, or ``all``), then D's six terms (with
+    ``full``), then a small rotation omega (3, rad, with ``rotation``: a misaligned mounting or
+    attitude, B_m = (I + D) R + omega x R + b; only in the model check of ``attitude_ls``, as a
+    rotation leaves |B| unchanged), then the ring-current field q (nT, with ``external``)."""
+
+    groups: tuple[str, ...]
+    full: bool
+    external: bool = False
+    rotation: bool = False
+
+    @staticmethod
+    def for_blocks(blocks: Blocks, per_mode: bool, full: bool, external: bool = False) -> Layout:
+        groups = tuple(sorted({str(m) for m in blocks.mode})) if per_mode else ("all",)
+        return Layout(groups=groups or ("all",), full=full, external=external)
+
+    def with_full(self, rotation: bool = False) -> Layout:
+        """The same unknowns plus D, and omega with ``rotation`` (the model check's fit)."""
+        return Layout(self.groups, full=True, external=self.external, rotation=rotation)
+
+    @property
+    def p(self) -> int:
+        return (
+            3 * len(self.groups)
+            + (6 if self.full else 0)
+            + (3 if self.rotation else 0)
+            + (1 if self.external else 0)
+        )
+
+    def bias(self, g: int) -> slice:
+        return slice(3 * g, 3 * g + 3)
+
+    @property
+    def d(self) -> slice:
+        return slice(3 * len(self.groups), 3 * len(self.groups) + 6)
+
+    @property
+    def omega(self) -> slice:
+        """The rotation terms (only with ``rotation``)."""
+        if not self.rotation:
+            raise ValueError("this layout has no rotation terms")
+        start = 3 * len(self.groups) + (6 if self.full else 0)
+        return slice(start, start + 3)
+
+    @property
+    def q(self) -> int:
+        """Index of the ring-current field q (only with ``external``)."""
+        if not self.external:
+            raise ValueError("this layout has no external-field term")
+        return self.p - 1
+
+    def group_of(self, mode: NDArray[np.str_]) -> IntArray:
+        if self.groups == ("all",):
+            return np.zeros(mode.shape, dtype=np.intp)
+        labels = np.asarray(self.groups, dtype=np.str_)  # sorted by construction
+        return np.asarray(np.searchsorted(labels, mode), dtype=np.intp)
+
+    def prior_sigma(self, bias_prior_nT: float) -> FloatArray:
+        ps = np.full(self.p, float(bias_prior_nT))
+        if self.full:
+            ps[self.d] = D_PRIOR
+        if self.rotation:
+            ps[self.omega] = D_PRIOR
+        if self.external:
+            ps[self.q] = RING_CURRENT_PRIOR_NT
+        return ps
+
+
+@dataclass
+class Fit:
+    """What an estimator hands to :func:`assemble_result`."""
+
+    method: str
+    blocks: Blocks
+    used: BoolArray  # (K,) blocks used in the final fit (False: clipped as outliers)
+    layout: Layout
+    x: FloatArray  # (p,) solution: biases (magnetometer frame, nT) then D's terms
+    covariance: Covariance
+    period_s: float
+    residual_rms_nT: float | None
+    diagnostics: dict[str, Any]
+    failure: str | None = None  # the fit itself failed (e.g. no convergence): nothing valid
+
+
+#: a term of D this many sigmas from zero means a bias-only model is inadequate
+D_SIGNIFICANT = 3.0
+
+
+def with_model_check(fit: Fit, full: Fit) -> Fit:
+    """Model-adequacy check of a bias-only fit against the same fit with D.
+
+    If any term of D (or of the rotation omega, when the check fits one) is significant (more
+    than ``D_SIGNIFICANT`` sigmas from zero), the bias-only model omits a real
+    scale/non-orthogonality (or alignment) error that its bias absorbs; the
+    change of each bias component between the two fits is then added in quadrature to its
+    variance (a wrong model must not report the precision of a right one).
+    """
+    lay = full.layout
+    d = full.x[lay.d]
+    terms = np.r_[np.arange(lay.p)[lay.d], np.arange(lay.p)[lay.omega] if lay.rotation else []]
+    terms = terms.astype(np.intp)
+    t_sig = np.sqrt(np.clip(np.diag(full.covariance.cov)[terms], 1e-30, None))
+    z = float(np.max(np.abs(full.x[terms]) / t_sig))
+    k = 3 * len(fit.layout.groups)
+    change = fit.x[:k] - full.x[:k]
+    significant = bool(z > D_SIGNIFICANT) and full.failure is None
+    cov = fit.covariance.cov.copy()
+    if significant:
+        cov[:k, :k] += np.diag(change**2)
+    fit.covariance = dataclasses.replace(fit.covariance, cov=cov)
+    fit.diagnostics["model_check"] = {
+        "test": "bias-only vs bias + D fit of the same data",
+        "max_D_over_sigma": z,
+        "D": d_matrix(d).tolist(),
+        "rotation_deg": np.degrees(full.x[lay.omega]).tolist() if lay.rotation else None,
+        "bias_change_nT": change.reshape(-1, 3).tolist(),
+        "added_to_sigma": significant,
+    }
+    return fit
+
+
+def empty_fit(
+    method: str, blocks: Blocks, layout: Layout, period_s: float, prior: FloatArray, reason: str
+) -> Fit:
+    """A fit with no information (too few usable blocks): every axis invalid, sigma = prior."""
+    cov = Covariance(
+        cov=np.diag(prior**2),
+        cov_white=np.diag(prior**2),
+        scale2=1.0,
+        inflation=1.0,
+        student=1.0,
+        clusters=0,
+        measured=False,
+        reason=reason,
+    )
+    return Fit(
+        method=method,
+        blocks=blocks,
+        used=np.zeros(len(blocks), dtype=bool),
+        layout=layout,
+        x=np.zeros(layout.p),
+        covariance=cov,
+        period_s=period_s,
+        residual_rms_nT=None,
+        diagnostics={},
+    )
+
