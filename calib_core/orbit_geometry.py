@@ -32,7 +32,6 @@ over all selected rows (nothing dropped); they are never applied.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -41,11 +40,10 @@ from numpy.typing import NDArray
 from scipy import stats
 
 from ._lsq import LsqSolution, solve_with_prior
+from ._orbit_windows import MODES, Rows, Window, find_windows, rows_from
 from ._ring_current import ring_current_axis_teme
-from .constants import TWO_PI
 from .context import Context
-from .ephemeris import orbit_phase_rad
-from .frames import lvlh_rows, matvec, quat_to_rows_body_to_eci, sun_pointing_rows
+from .frames import lvlh_rows, matvec, sun_pointing_rows
 from .igrf import igrf_teme
 from .result import BiasPolynomial, EstimateResult, ModeBias
 from .sun import sun_unit_teme
@@ -54,268 +52,7 @@ from .timeutil import unix_to_iso
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
-MODES = ("earth", "sun")
 AXES = ("x", "y", "z")
-
-
-@dataclass
-class Window:
-    mode: str
-    start_unix: float
-    end_unix: float
-    mid_unix: float  # weighted centroid time
-    samples: int
-    A: FloatArray  # (3, 3) mean of T (body -> frame)
-    y: FloatArray  # (3,) mean of T @ B_body
-    mu: FloatArray  # (3,) mean of T @ B_ref_body (frame components of IGRF)
-    sample_index: NDArray[np.intp]  # usable samples inside the window
-
-
-@dataclass
-class _Rows:
-    """Row equations a . b(t) = rhs, one per window and selected component."""
-
-    a: FloatArray  # (m, 3)
-    y: FloatArray  # (m,) window mean of the measured component
-    mu: FloatArray  # (m,) window mean of the IGRF component
-    t: FloatArray  # (m,)
-    window: NDArray[np.intp]  # (m,)
-    mode: NDArray[np.str_]  # (m,)
-    comp: NDArray[np.intp]  # (m,)
-    #: (m,) window mean of the field-proportional error D_hat . B_ref (see
-    #: :func:`_field_proportional`); zeros until estimated
-    e: FloatArray | None = None
-
-    def subset(self, keep: BoolArray) -> _Rows:
-        return _Rows(
-            self.a[keep],
-            self.y[keep],
-            self.mu[keep],
-            self.t[keep],
-            self.window[keep],
-            self.mode[keep],
-            self.comp[keep],
-            None if self.e is None else self.e[keep],
-        )
-
-    def __len__(self) -> int:
-        return int(self.y.shape[0])
-
-    def types(self) -> list[tuple[str, int]]:
-        return sorted({(str(m), int(c)) for m, c in zip(self.mode, self.comp, strict=True)})
-
-    def of_type(self, mode: str, comp: int) -> BoolArray:
-        return np.asarray((self.mode == mode) & (self.comp == comp), dtype=bool)
-
-
-# --------------------------------------------------------------------------------------------
-# windows
-
-
-def _segments(ctx: Context, candidate: BoolArray, max_gap_s: float) -> list[NDArray[np.intp]]:
-    """Index arrays of contiguous single-mode stretches of candidate samples."""
-    mode = ctx.tm.mode
-    change = np.zeros(ctx.n, dtype=np.int64)
-    change[1:] = mode[1:] != mode[:-1]
-    mode_run = np.cumsum(change)
-    idx = np.flatnonzero(candidate)
-    if idx.size == 0:
-        return []
-    t = ctx.t[idx]
-    brk = np.zeros(idx.size, dtype=bool)
-    brk[1:] = (mode_run[idx[1:]] != mode_run[idx[:-1]]) | (np.diff(t) > max_gap_s)
-    seg_id = np.cumsum(brk)
-    bounds = np.flatnonzero(np.diff(seg_id)) + 1
-    return [s for s in np.split(idx, bounds) if s.size >= 3]
-
-
-def _grid(t: FloatArray, step_s: float) -> NDArray[np.intp]:
-    """Indices of a subset of samples at most about ``step_s`` apart (ends included)."""
-    cell = np.floor((t - t[0]) / step_s).astype(np.int64)
-    pick = np.empty(t.size, dtype=bool)
-    pick[0] = True
-    pick[1:] = cell[1:] != cell[:-1]
-    pick[-1] = True
-    return np.flatnonzero(pick)
-
-
-def _window_integrals(
-    t: FloatArray,
-    channels: Callable[[NDArray[np.intp]], FloatArray],
-    nch: int,
-    tau: FloatArray,
-    chunk: int = 1 << 16,
-) -> FloatArray:
-    """Exact integrals over [tau_k, tau_k+1] of the piecewise-linear interpolant of samples.
-
-    ``channels(i)`` returns the (len(i), nch) values at sample indices i; it is called chunk
-    by chunk (bounded memory for any number of samples) and once for the window-end rows.
-    Window k holds the samples a_k..b_k with tau_k <= t < tau_k+1; its integral is the
-    trapezoid sum over [t_a, t_b] plus the partial intervals [tau_k, t_a] and [t_b, tau_k+1]
-    integrated exactly (linear interpolation between the neighbouring samples).
-    """
-    n = t.size
-    k_win = tau.size - 1
-    dt = np.diff(t)
-    half = np.zeros(n + 1)
-    half[1:n] = 0.5 * dt
-    a = np.searchsorted(t, tau[:-1], side="left")
-    b = np.searchsorted(t, tau[1:], side="left") - 1
-    out = np.zeros((k_win, nch))
-    wid = np.searchsorted(tau, t, side="right") - 1  # window of each sample (-1, k_win: none)
-    for c0 in range(0, n, chunk):
-        c1 = min(n, c0 + chunk)
-        w = wid[c0:c1]
-        sel = np.flatnonzero((w >= 0) & (w < k_win))
-        if sel.size == 0:
-            continue
-        local = sel + c0
-        vals = channels(local) * (half[local] + half[local + 1])[:, None]
-        ws = w[sel]
-        first = np.flatnonzero(np.concatenate(([True], ws[1:] != ws[:-1])))
-        out[ws[first]] += np.add.reduceat(vals, first, axis=0)
-    jj = np.maximum(a - 1, 0)
-    bb = np.minimum(b + 1, n - 1)
-    ends = channels(np.concatenate([a, b, jj, bb]))
-    fa, fb, fj, fbb = np.split(ends, 4)
-    # remove the halves of the intervals that lie outside [t_a, t_b]
-    out -= fa * half[a][:, None]
-    out -= fb * half[b + 1][:, None]
-    # left partial interval [tau_k, t_a] inside (t_{a-1}, t_a)
-    d = np.where(a >= 1, dt[np.minimum(jj, n - 2)], 0.0)
-    u = np.where(d > 0, (tau[:-1] - t[jj]) / np.where(d > 0, d, 1.0), 1.0)
-    out += (d * 0.5 * (1 - u) ** 2)[:, None] * fj + (d * 0.5 * (1 - u**2))[:, None] * fa
-    # right partial interval [t_b, tau_k+1] inside (t_b, t_{b+1})
-    d = np.where(b + 1 <= n - 1, dt[np.minimum(b, n - 2)], 0.0)
-    u = np.where(d > 0, (tau[1:] - t[b]) / np.where(d > 0, d, 1.0), 0.0)
-    out += (d * (u - 0.5 * u**2))[:, None] * fb + (d * 0.5 * u**2)[:, None] * fbb
-    return np.asarray(out, dtype=np.float64)
-
-
-#: spacing (s) of the geometry grid: orbit phase, frames at grid points and IGRF-14
-_GEOMETRY_STEP_S = 10.0
-
-
-class _MeasuredChannels:
-    """Per-sample channels of a stretch: speed-weighted T @ B (3), weight (1), weight * time
-    (1) and, with quaternions, T (9); T = I for the nominal attitude."""
-
-    def __init__(
-        self, ctx: Context, seg: NDArray[np.intp], t: FloatArray, earth: bool, scale: float
-    ) -> None:
-        self.ctx, self.seg, self.t, self.earth, self.scale = ctx, seg, t, earth, scale
-        self.quats = ctx.tm.quat_wxyz
-        self.nch = 5 if self.quats is None else 14
-
-    def __call__(self, i: NDArray[np.intp]) -> FloatArray:
-        ctx, idx = self.ctx, self.seg[i]
-        v = ctx.v_km_s[idx]
-        speed = np.linalg.norm(v, axis=1) / self.scale if self.earth else np.ones(idx.size)
-        b_body = ctx.b_body_nT[idx]
-        out = np.empty((idx.size, self.nch))
-        if self.quats is None:
-            out[:, 0:3] = b_body * speed[:, None]
-        else:
-            R = quat_to_rows_body_to_eci(self.quats[idx])  # body -> ECI
-            r = ctx.r_km[idx]
-            if self.earth:
-                frame = lvlh_rows(r, v)
-            else:
-                frame = sun_pointing_rows(r, v, sun_unit_teme(self.t[i]))
-            T = np.matmul(frame, R)  # body -> transformation frame
-            out[:, 0:3] = np.einsum("nij,nj->ni", T, b_body) * speed[:, None]
-            out[:, 5:14] = T.reshape(-1, 9) * speed[:, None]
-        out[:, 3] = speed
-        out[:, 4] = speed * (self.t[i] - self.t[0])
-        return out
-
-
-def find_windows(ctx: Context, modes: tuple[str, ...] = MODES) -> list[Window]:
-    """Whole-orbit windows inside contiguous single-mode stretches (see module docstring).
-
-    The measured field is integrated at full rate. The geometry that varies on the orbit time
-    scale — the orbit phase that places the window ends, and the transformation-frame
-    components of IGRF-14 (mu) — is evaluated on a <= 10 s grid of the same samples: the
-    phase is then interpolated to the window ends (error < 1 ms) and mu integrated on the grid
-    (trapezoid error < 0.02 nT for a window), which keeps a day of 10 Hz data cheap.
-    """
-    og = ctx.config.orbit_geometry
-    mode_all = ctx.tm.mode
-    in_modes = np.zeros(ctx.n, dtype=bool)
-    for m in modes:
-        in_modes |= mode_all == m
-    candidate = ctx.usable & ctx.attitude_known & in_modes
-    windows: list[Window] = []
-    quats = ctx.tm.quat_wxyz
-    for seg in _segments(ctx, candidate, og.max_gap_s):
-        t = ctx.t[seg]
-        g = _grid(t, _GEOMETRY_STEP_S)
-        sg = seg[g]
-        tg = t[g]
-        rg, vg = ctx.r_km[sg], ctx.v_km_s[sg]
-        phase_g = orbit_phase_rad(rg, vg, tg)
-        n_orbits = int(np.floor(float(phase_g[-1] - phase_g[0]) / TWO_PI + 1e-9))
-        if n_orbits < 1:
-            continue
-        mode = str(mode_all[seg[0]])
-        earth = mode == "earth"
-        tau = np.interp(phase_g[0] + TWO_PI * np.arange(n_orbits + 1), phase_g, tg)
-        tau[0] = t[0]
-        # mu: frame components of IGRF on the grid
-        frame_g = lvlh_rows(rg, vg) if earth else sun_pointing_rows(rg, vg, sun_unit_teme(tg))
-        speed_g = np.linalg.norm(vg, axis=1) if earth else np.ones(tg.size)
-        scale = float(np.mean(speed_g))
-        speed_g = speed_g / scale
-        grid_vals = np.column_stack(
-            [matvec(frame_g, igrf_teme(rg, tg)) * speed_g[:, None], speed_g]
-        )
-        Jg = _window_integrals(tg, grid_vals.__getitem__, 4, tau)
-        channels = _MeasuredChannels(ctx, seg, t, earth, scale)
-        J = _window_integrals(t, channels, channels.nch, tau)
-        starts = np.searchsorted(t, tau[:-1], side="left")
-        stops = np.searchsorted(t, tau[1:], side="left")
-        for k in range(n_orbits):
-            norm = J[k, 3]
-            A = np.eye(3) if quats is None else J[k, 5:14].reshape(3, 3) / norm
-            windows.append(
-                Window(
-                    mode=mode,
-                    start_unix=float(tau[k]),
-                    end_unix=float(tau[k + 1]),
-                    mid_unix=float(t[0] + J[k, 4] / norm),
-                    samples=int(stops[k] - starts[k]),
-                    A=A,
-                    y=J[k, 0:3] / norm,
-                    mu=Jg[k, 0:3] / Jg[k, 3],
-                    sample_index=seg[starts[k] : stops[k]],
-                )
-            )
-    return windows
-
-
-def _rows_from(windows: list[Window], gains: dict[str, tuple[bool, bool, bool]]) -> _Rows:
-    a, y, mu, t, wi, mo, co = [], [], [], [], [], [], []
-    for i, w in enumerate(windows):
-        g = gains.get(w.mode, (False, False, False))
-        for k in range(3):
-            if g[k]:
-                a.append(w.A[k])
-                y.append(w.y[k])
-                mu.append(w.mu[k])
-                t.append(w.mid_unix)
-                wi.append(i)
-                mo.append(w.mode)
-                co.append(k)
-    return _Rows(
-        a=np.asarray(a, dtype=np.float64).reshape(-1, 3),
-        y=np.asarray(y, dtype=np.float64),
-        mu=np.asarray(mu, dtype=np.float64),
-        t=np.asarray(t, dtype=np.float64),
-        window=np.asarray(wi, dtype=np.intp),
-        mode=np.asarray(mo, dtype=np.str_),
-        comp=np.asarray(co, dtype=np.intp),
-    )
-
 
 # --------------------------------------------------------------------------------------------
 # the polynomial least-squares solve
@@ -331,7 +68,7 @@ class _TimeBasis:
         tau = (np.asarray(t_unix, dtype=np.float64) - self.t0_unix) / self.span_s
         return np.asarray(tau[:, None] ** np.arange(self.degree + 1)[None, :], dtype=np.float64)
 
-    def design(self, rows: _Rows) -> FloatArray:
+    def design(self, rows: Rows) -> FloatArray:
         """(m, 3 (d+1)) design matrix; unknowns ordered axis-major: c[axis, j]."""
         ph = self.phi(rows.t)
         return np.asarray(
@@ -346,7 +83,7 @@ class _TimeBasis:
 @dataclass
 class _Solve:
     sol: LsqSolution
-    rows: _Rows
+    rows: Rows
     scatter_nT: dict[tuple[str, int], float]
     coeffs_body: FloatArray  # (3, d+1) normalised
     bias_body: FloatArray  # (3,) at the epoch
@@ -362,7 +99,7 @@ def _student_factor(dof: int) -> float:
 
 
 def _solve(
-    rows: _Rows,
+    rows: Rows,
     basis: _TimeBasis,
     ctx: Context,
     windows: list[Window],
@@ -415,7 +152,7 @@ def _empty(p: int, prior: float) -> LsqSolution:
     return LsqSolution(x=np.zeros(p), cov=np.eye(p) * prior**2, gain=np.zeros((p, 0)))
 
 
-def _noise_floor(ctx: Context, windows: list[Window], rows: _Rows, sel: BoolArray) -> float:
+def _noise_floor(ctx: Context, windows: list[Window], rows: Rows, sel: BoolArray) -> float:
     """White-noise floor of a window mean: a scatter below it is chance, not information."""
     n = np.array([windows[int(i)].samples for i in rows.window[sel]], dtype=np.float64)
     noise = float(np.nanmax(ctx.noise_nT)) if np.any(np.isfinite(ctx.noise_nT)) else 0.0
@@ -425,7 +162,7 @@ def _noise_floor(ctx: Context, windows: list[Window], rows: _Rows, sel: BoolArra
 def _fallback_scatter(
     ctx: Context,
     windows: list[Window],
-    rows: _Rows,
+    rows: Rows,
     sel: BoolArray,
     x: FloatArray,
     basis: _TimeBasis,
@@ -464,8 +201,62 @@ def _fallback_scatter(
 _FP_SAMPLES = 8_000
 
 
+def _fp_samples(windows: list[Window], rows: Rows) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """At most ~``_FP_SAMPLES`` samples evenly spread over the windows the rows use, and the
+    window of each."""
+    used = sorted({int(i) for i in rows.window})
+    per_window = max(_FP_SAMPLES // len(used), 32)
+    parts, owner = [], []
+    for wi in used:
+        idx = windows[wi].sample_index
+        if idx.size > per_window:
+            idx = idx[:: int(np.ceil(idx.size / per_window))]
+        parts.append(idx)
+        owner.append(np.full(idx.size, wi, dtype=np.intp))
+    return np.concatenate(parts), np.concatenate(owner)
+
+
+def _fp_solve(G: FloatArray, r: FloatArray) -> FloatArray:
+    """Least squares of r (n, 3) on G (n, 3, p), then once more without > 5 sigma outliers."""
+    n, _, p = G.shape
+    G2 = G.reshape(3 * n, p)
+    y = r.reshape(-1)
+    keep = np.ones(n, dtype=bool)
+    coef = np.zeros(p)
+    for _ in range(2):
+        rows3 = np.repeat(keep, 3)
+        coef = np.asarray(np.linalg.lstsq(G2[rows3], y[rows3], rcond=None)[0], dtype=np.float64)
+        res = (y - G2 @ coef).reshape(n, 3)
+        mad = np.median(np.abs(res[keep]), axis=0) * 1.4826
+        inliers = np.all(np.abs(res) <= 5.0 * np.maximum(mad, 0.1), axis=1)
+        if np.count_nonzero(inliers) < 4 * p:
+            break
+        keep = inliers
+    return coef
+
+
+def _fp_row_means(
+    ctx: Context,
+    idx: NDArray[np.intp],
+    att: FloatArray,
+    win: NDArray[np.intp],
+    e_body: FloatArray,
+    n_windows: int,
+    rows: Rows,
+) -> FloatArray:
+    """Each row's window mean of component k of T . e_body (T body -> transformation frame)."""
+    frame = ctx.nominal_rows_at(idx)  # windows are single-mode: the sample's mode is theirs
+    T = np.matmul(frame, np.transpose(att, (0, 2, 1)))  # body -> transformation frame
+    te = np.einsum("nij,nj->ni", T, e_body)
+    sums = np.zeros((n_windows, 3))
+    np.add.at(sums, win, te)
+    counts = np.bincount(win, minlength=n_windows).astype(np.float64)
+    means = sums / np.maximum(counts, 1.0)[:, None]
+    return np.asarray(means[rows.window, rows.comp], dtype=np.float64)
+
+
 def _field_proportional(
-    ctx: Context, windows: list[Window], rows: _Rows, degree: int
+    ctx: Context, windows: list[Window], rows: Rows, degree: int
 ) -> tuple[FloatArray, dict[str, Any]]:
     """Errors that neither average out over an orbit nor scatter between windows shift the
     bias systematically, unseen by the window scatter: errors proportional to the field (scale
@@ -478,19 +269,9 @@ def _field_proportional(
     such errors cause, which is added to sigma. IGRF-14 is used here only to size an error,
     never in the estimate of ``reference_mean: zero``."""
     none: dict[str, Any] = {"checked": False}
-    used = sorted({int(i) for i in rows.window})
-    if not used:
+    if not len(rows):
         return np.zeros(len(rows)), none
-    per_window = max(_FP_SAMPLES // len(used), 32)
-    parts, owner = [], []
-    for wi in used:
-        idx = windows[wi].sample_index
-        if idx.size > per_window:
-            idx = idx[:: int(np.ceil(idx.size / per_window))]
-        parts.append(idx)
-        owner.append(np.full(idx.size, wi, dtype=np.intp))
-    idx = np.concatenate(parts)
-    win = np.concatenate(owner)
+    idx, win = _fp_samples(windows, rows)
     b_ref = ctx.b_ref_mag_at(idx)
     att = ctx.attitude_rows_at(idx)
     t = ctx.t[idx]
@@ -515,32 +296,12 @@ def _field_proportional(
         G[:, j, 3 * j : 3 * j + 3] = b_ref / 1e4
         G[:, j, 10 + j * nc : 10 + (j + 1) * nc] = per_axis
     G[:, :, 9] = axis
-    G2 = G.reshape(3 * n, p)
-    y = r.reshape(-1)
-    keep = np.ones(n, dtype=bool)
-    coef = np.zeros(p)
-    for _ in range(2):  # least squares, then once more without > 5 sigma outliers
-        rows3 = np.repeat(keep, 3)
-        coef = np.asarray(np.linalg.lstsq(G2[rows3], y[rows3], rcond=None)[0], dtype=np.float64)
-        res = (y - G2 @ coef).reshape(n, 3)
-        mad = np.median(np.abs(res[keep]), axis=0) * 1.4826
-        inliers = np.all(np.abs(res) <= 5.0 * np.maximum(mad, 0.1), axis=1)
-        if np.count_nonzero(inliers) < 4 * p:
-            break
-        keep = inliers
+    coef = _fp_solve(G, r)
     D = coef[:9].reshape(3, 3) / 1e4  # r_j = sum_i D[j, i] B_ref_i + q d_j + ...
     q = float(coef[9])
     e_mag = b_ref @ D.T + q * axis
     e_body = e_mag @ ctx.mount.T  # v_body = M v_mag
-    # each row's window mean of component k of T . e_body
-    frame = ctx.nominal_rows_at(idx)  # windows are single-mode: the sample's mode is theirs
-    T = np.matmul(frame, np.transpose(att, (0, 2, 1)))  # body -> transformation frame
-    te = np.einsum("nij,nj->ni", T, e_body)
-    sums = np.zeros((len(windows), 3))
-    np.add.at(sums, win, te)
-    counts = np.bincount(win, minlength=len(windows)).astype(np.float64)
-    means = sums / np.maximum(counts, 1.0)[:, None]
-    e_rows = means[rows.window, rows.comp]
+    e_rows = _fp_row_means(ctx, idx, att, win, e_body, len(windows), rows)
     return np.asarray(e_rows, dtype=np.float64), {
         "checked": True,
         "samples": int(n),
@@ -550,7 +311,7 @@ def _field_proportional(
     }
 
 
-def _geometric_row_residual(rows: _Rows, basis: _TimeBasis) -> dict[tuple[str, int], float]:
+def _geometric_row_residual(rows: Rows, basis: _TimeBasis) -> dict[tuple[str, int], float]:
     """Each row type's own geometric residual, aggregated over its windows as the estimate is
     (the polynomial fit of the IGRF-only window means, evaluated at the epoch)."""
     out: dict[tuple[str, int], float] = {}
@@ -619,7 +380,7 @@ def _summarise(
 
 
 def _estimate_rows(
-    rows: _Rows, windows: list[Window], ctx: Context, basis: _TimeBasis
+    rows: Rows, windows: list[Window], ctx: Context, basis: _TimeBasis
 ) -> tuple[_AxisSummary, dict[str, Any]]:
     og = ctx.config.orbit_geometry
     igrf = og.reference_mean == "igrf"
@@ -703,7 +464,7 @@ def estimate_orbit_geometry(ctx: Context) -> EstimateResult:
     igrf = og.reference_mean == "igrf"
     gains = og.gain_table
     windows = find_windows(ctx)
-    rows = _rows_from(windows, gains)
+    rows = rows_from(windows, gains)
     rows.e, fp_diag = _field_proportional(ctx, windows, rows, og.poly_degree)
 
     used_windows = [w for i, w in enumerate(windows) if np.any(rows.window == i)]
@@ -721,34 +482,7 @@ def estimate_orbit_geometry(ctx: Context) -> EstimateResult:
 
     per_mode: dict[str, ModeBias] | None = None
     if cfg.per_mode:
-        per_mode = {}
-        weights: dict[str, float] = {}
-        for mode in MODES:
-            sel = np.asarray(rows.mode == mode, dtype=bool)
-            if not np.any(sel):
-                continue
-            mwins = [w for w in windows if w.mode == mode]
-            s_mode, _ = _estimate_rows(rows.subset(sel), windows, ctx, basis)
-            per_mode[mode] = ModeBias(
-                bias_nT=s_mode.bias,
-                sigma_nT=s_mode.sigma,
-                valid_axes=s_mode.valid,
-                poly=BiasPolynomial(og.poly_degree, s_mode.coeffs, basis.t0_unix),
-            )
-            weights[mode] = sum(w.end_unix - w.start_unix for w in mwins)
-        if per_mode:
-            total = sum(weights.values())
-            bias = sum(weights[m] / total * per_mode[m].bias_nT for m in per_mode)
-            sig = np.sqrt(sum((weights[m] / total * per_mode[m].sigma_nT) ** 2 for m in per_mode))
-            valid = np.logical_and.reduce([per_mode[m].valid_axes for m in per_mode])
-            coeffs = sum(weights[m] / total * _poly_coeffs(per_mode[m]) for m in per_mode)
-            summary = _AxisSummary(
-                bias=np.asarray(bias, dtype=np.float64),
-                sigma=np.asarray(sig, dtype=np.float64),
-                valid=np.asarray(valid, dtype=bool),
-                geo=summary.geo,
-                coeffs=np.asarray(coeffs, dtype=np.float64),
-            )
+        per_mode, summary = _per_mode(rows, windows, ctx, basis, summary)
 
     used_mask = np.zeros(ctx.n, dtype=bool)
     for w in used_windows:
@@ -794,6 +528,43 @@ def estimate_orbit_geometry(ctx: Context) -> EstimateResult:
             "no whole orbit inside a contiguous single-mode stretch with selected gains"
         )
     return result
+
+
+def _per_mode(
+    rows: Rows, windows: list[Window], ctx: Context, basis: _TimeBasis, summary: _AxisSummary
+) -> tuple[dict[str, ModeBias], _AxisSummary]:
+    """One bias per mode, and the common bias as their time-weighted mean (the summary is kept
+    when no mode has rows)."""
+    og = ctx.config.orbit_geometry
+    per_mode: dict[str, ModeBias] = {}
+    weights: dict[str, float] = {}
+    for mode in MODES:
+        sel = np.asarray(rows.mode == mode, dtype=bool)
+        if not np.any(sel):
+            continue
+        mwins = [w for w in windows if w.mode == mode]
+        s_mode, _ = _estimate_rows(rows.subset(sel), windows, ctx, basis)
+        per_mode[mode] = ModeBias(
+            bias_nT=s_mode.bias,
+            sigma_nT=s_mode.sigma,
+            valid_axes=s_mode.valid,
+            poly=BiasPolynomial(og.poly_degree, s_mode.coeffs, basis.t0_unix),
+        )
+        weights[mode] = sum(w.end_unix - w.start_unix for w in mwins)
+    if per_mode:
+        total = sum(weights.values())
+        bias = sum(weights[m] / total * per_mode[m].bias_nT for m in per_mode)
+        sig = np.sqrt(sum((weights[m] / total * per_mode[m].sigma_nT) ** 2 for m in per_mode))
+        valid = np.logical_and.reduce([per_mode[m].valid_axes for m in per_mode])
+        coeffs = sum(weights[m] / total * _poly_coeffs(per_mode[m]) for m in per_mode)
+        summary = _AxisSummary(
+            bias=np.asarray(bias, dtype=np.float64),
+            sigma=np.asarray(sig, dtype=np.float64),
+            valid=np.asarray(valid, dtype=bool),
+            geo=summary.geo,
+            coeffs=np.asarray(coeffs, dtype=np.float64),
+        )
+    return per_mode, summary
 
 
 def _poly_coeffs(mb: ModeBias) -> FloatArray:
