@@ -29,7 +29,7 @@ _D_INDEX = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
 #: a-priori 1-sigma of each term of D (dimensionless): a weak bound (fluxgate scale and
 #: non-orthogonality errors are typically below 1e-2) that only regularises undetermined terms
 D_PRIOR = 0.1
-#: orbit-long batches a bias group needs before its sigma can be trusted (3 parameters + 2)
+
 
 def d_matrix(d: FloatArray) -> FloatArray:
     """Symmetric 3x3 matrix from its six terms (xx, yy, zz, xy, xz, yz)."""
@@ -201,4 +201,3 @@ def empty_fit(
         residual_rms_nT=None,
         diagnostics={},
     )
-

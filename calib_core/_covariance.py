@@ -138,4 +138,3 @@ def prior_scale_for(cv: Covariance, x: FloatArray, prior_sigma: FloatArray) -> f
 def _inv_spd(a: FloatArray) -> FloatArray:
     out = np.linalg.inv(a)
     return np.asarray(0.5 * (out + out.T), dtype=np.float64)
-

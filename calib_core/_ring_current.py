@@ -22,6 +22,7 @@ FloatArray = NDArray[np.float64]
 #: J. Geophys. Res. 99(A4), 5771). It only bounds q where the data cannot separate it.
 RING_CURRENT_PRIOR_NT = 100.0
 
+
 def ring_current_axis_teme(t_unix: FloatArray, epoch_unix: float) -> FloatArray:
     """Unit vectors (N, 3), TEME, of the geomagnetic dipole axis (to the north geomagnetic pole).
 
@@ -44,4 +45,3 @@ def ring_current_axis_by_sample(blocks: Blocks, n: int) -> FloatArray:
         epoch = 0.5 * (blocks.first_unix + blocks.last_unix)
         out[blocks.index] = np.repeat(ring_current_axis_teme(blocks.t_unix, epoch), blocks.count, 0)
     return out
-

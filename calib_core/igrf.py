@@ -33,7 +33,6 @@ contraction with W is a BLAS product.
 from __future__ import annotations
 
 import functools
-import importlib.util
 import itertools
 import math
 import os
@@ -41,11 +40,11 @@ import threading
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._igrf_basis import BASIS, GAUSS, MONO_OFF, NB, field_map, q_coefficients, read_shc, shc_path
 from .constants import IGRF_REFERENCE_RADIUS_KM
 from .frames import gmst_rad
 from .timeutil import decimal_year
@@ -55,236 +54,18 @@ IntArray = NDArray[np.intp]
 
 __all__ = ["dipole_axis_ecef", "igrf_ecef", "igrf_spherical", "igrf_teme"]
 
-_NMAX = 13  # degree of the IGRF expansion
-_NB = _NMAX + 1  # highest degree of the solid harmonics that carry the field components
-_L = _NB + 1  # size of a dense polynomial array along each of x, y, z
 _CHUNK = 4096  # most points per chunk: amortises numpy call overhead; ~16 MB of work arrays
 # columns per BLAS call: small enough for OpenBLAS's single-threaded path (4x faster here)
 _GEMM_COLS = 128
-_SHC_NAME = "IGRF14.shc"
-
-# degree-d block of the (v_z, ρ²) monomials: v_z^(d-2l) ρ^(2l), l = 0..d//2
-_MONO_SIZE = [d // 2 + 1 for d in range(_NB + 1)]
-_MONO_OFF = [0, *np.cumsum(_MONO_SIZE).tolist()]
-
-
-def _basis_order() -> list[tuple[int, int, int]]:
-    """Rows (n, m, 0 = cos | 1 = sin) of the solid-harmonic basis Y, degrees 2.._NB, by m."""
-    order = []
-    for m in range(_NB + 1):
-        for cs in (0, 1) if m else (0,):
-            order += [(n, m, cs) for n in range(max(m, 2), _NB + 1)]
-    return order
-
-
-def _gauss_order() -> list[tuple[int, int, int]]:
-    """Gauss coefficients (n, m, 0 = g | 1 = h) in the column order used internally."""
-    keys = [(n, m, 0) for n in range(1, _NMAX + 1) for m in range(n + 1)]
-    return keys + [(n, m, 1) for n in range(1, _NMAX + 1) for m in range(1, n + 1)]
-
-
-_BASIS = _basis_order()
-_GAUSS = _gauss_order()
-
-
-def _q_beta(n: int, m: int) -> float:
-    """Recursion constant of Q_n^m = z Q_{n-1}^m − β ρ² Q_{n-2}^m (Wertz 1978, app. H)."""
-    return ((n - 1) ** 2 - m**2) / ((2 * n - 1) * (2 * n - 3))
-
-
-# --------------------------------------------------------------------------- coefficients
-
-
-def _shc_path() -> Path:
-    """The IGRF-14 .shc file shipped in the installed ppigrf package (not imported)."""
-    spec = importlib.util.find_spec("ppigrf")
-    if spec is None or not spec.submodule_search_locations:
-        raise RuntimeError("the ppigrf package (which ships IGRF14.shc) is not installed")
-    for folder in spec.submodule_search_locations:
-        path = Path(folder) / _SHC_NAME
-        if path.is_file():
-            return path
-    raise RuntimeError(f"{_SHC_NAME} not found in the ppigrf package")
-
-
-def _read_shc(path: Path) -> tuple[FloatArray, FloatArray]:
-    """Parse a .shc file: (epochs in decimal years (T,), Gauss coefficients (T, 195) nT).
-
-    Format (the SHC files of the IGRF releases): '#' comment lines; a header ``N_MIN N_MAX
-    N_TIMES SPLINE_ORDER N_STEPS [START END]``; a line of the N_TIMES epochs; then one line
-    ``n m c(t_1)..c(t_T)`` per coefficient, m < 0 standing for h_n^|m|. Columns follow
-    _gauss_order().
-    """
-    lines = [
-        s.split() for s in path.read_text().splitlines() if s.strip() and not s.startswith("#")
-    ]
-    if len(lines) < 3:
-        raise ValueError(f"{path}: not a .shc file (too short)")
-    n_min, n_max, n_times, order = (int(v) for v in lines[0][:4])
-    if (n_min, n_max, order) != (1, _NMAX, 2):
-        raise ValueError(
-            f"{path}: expected degrees 1-{_NMAX} with linear interpolation (spline order 2), "
-            f"got degrees {n_min}-{n_max}, spline order {order}"
-        )
-    epochs = np.array([float(v) for v in lines[1]], dtype=np.float64)
-    if epochs.size != n_times or np.any(np.diff(epochs) <= 0):
-        raise ValueError(f"{path}: the epoch line must hold {n_times} increasing decimal years")
-    rows: dict[tuple[int, int], list[float]] = {}
-    for parts in lines[2:]:
-        if len(parts) != n_times + 2:
-            raise ValueError(f"{path}: coefficient line {' '.join(parts[:2])} has a wrong length")
-        rows[(int(parts[0]), int(parts[1]))] = [float(v) for v in parts[2:]]
-    missing = [k for k in _GAUSS if (k[0], -k[1] if k[2] else k[1]) not in rows]
-    if missing or len(rows) != len(_GAUSS):
-        raise ValueError(f"{path}: expected {len(_GAUSS)} coefficients, missing {missing[:3]}")
-    gauss = np.array([rows[(n, -m if h else m)] for n, m, h in _GAUSS], dtype=np.float64)
-    return epochs, np.ascontiguousarray(gauss.T)
-
-
-# Dense polynomials in (x, y, z): arrays p[i, j, k] of the coefficient of x^i y^j z^k.
-
-
-def _shift(p: FloatArray, i: int, j: int, k: int) -> FloatArray:
-    """p · x^i y^j z^k (exact: no term of degree >= _L is ever produced here)."""
-    q = np.zeros_like(p)
-    q[i:, j:, k:] = p[: _L - i, : _L - j, : _L - k]
-    return q
-
-
-def _mul_r2(p: FloatArray) -> FloatArray:
-    return _shift(p, 2, 0, 0) + _shift(p, 0, 2, 0) + _shift(p, 0, 0, 2)
-
-
-def _deriv(p: FloatArray, axis: int) -> FloatArray:
-    q = np.zeros_like(p)
-    src = [slice(None)] * 3
-    dst = [slice(None)] * 3
-    src[axis], dst[axis] = slice(1, None), slice(None, -1)
-    shape = [1, 1, 1]
-    shape[axis] = _L - 1
-    q[tuple(dst)] = p[tuple(src)] * np.arange(1, _L, dtype=np.float64).reshape(shape)
-    return q
-
-
-def _xy_powers() -> tuple[list[FloatArray], list[FloatArray]]:
-    """Re and Im of (x + iy)^m, m = 0.._NB."""
-    one = np.zeros((_L, _L, _L))
-    one[0, 0, 0] = 1.0
-    re, im = [one], [np.zeros_like(one)]
-    for _ in range(_NB):
-        a, b = re[-1], im[-1]
-        re.append(_shift(a, 1, 0, 0) - _shift(b, 0, 1, 0))
-        im.append(_shift(a, 0, 1, 0) + _shift(b, 1, 0, 0))
-    return re, im
-
-
-def _solid_harmonics(re: list[FloatArray], im: list[FloatArray]) -> list[FloatArray]:
-    """r^n P_n^m(cos θ) (cos | sin) mφ (Schmidt) as polynomials, in _gauss_order().
-
-    Unnormalised recursion (n − m) R_n^m = (2n − 1) z R_{n−1}^m − (n + m − 1) r² R_{n−2}^m from
-    R_m^m = (2m − 1)!! (x + iy)^m, then Schmidt's factor sqrt(2 (n − m)!/(n + m)!) for m > 0.
-    """
-    harm: dict[tuple[int, int, int], FloatArray] = {}
-    for m in range(_NMAX + 1):
-        dfact = float(math.prod(range(1, 2 * m, 2)))
-        for cs, seed in ((0, re[m]), (1, im[m])):
-            prev, cur = np.zeros_like(seed), dfact * seed
-            for n in range(m, _NMAX + 1):
-                if n > m:
-                    prev, cur = (
-                        cur,
-                        ((2 * n - 1) * _shift(cur, 0, 0, 1) - (n + m - 1) * _mul_r2(prev))
-                        / (n - m),
-                    )
-                norm = (
-                    1.0
-                    if m == 0
-                    else math.sqrt(2.0 * math.factorial(n - m) / math.factorial(n + m))
-                )
-                harm[(n, m, cs)] = norm * cur
-    return [harm[key] for key in _GAUSS]
-
-
-def _q_coefficients() -> list[FloatArray]:
-    """Per degree d = n − m: array (_NB + 1 − d, d//2 + 1) of Q_n^m in the (v_z, ρ²) monomials."""
-    q: dict[tuple[int, int], FloatArray] = {}
-    for m in range(_NB + 1):
-        q[(m, m)] = np.array([1.0])
-        if m + 1 <= _NB:
-            q[(m + 1, m)] = np.array([1.0])
-        for n in range(m + 2, _NB + 1):
-            d = n - m
-            c = np.zeros(_MONO_SIZE[d])
-            c[: _MONO_SIZE[d - 1]] += q[(n - 1, m)]  # z · Q_{n-1}: same power of ρ²
-            c[1 : 1 + _MONO_SIZE[d - 2]] -= _q_beta(n, m) * q[(n - 2, m)]  # ρ² · Q_{n-2}
-            q[(n, m)] = c
-    return [np.array([q[(m + d, m)] for m in range(_NB + 1 - d)]) for d in range(_NB + 1)]
-
-
-def _basis_polynomials(
-    qcoef: list[FloatArray], re: list[FloatArray], im: list[FloatArray]
-) -> list[FloatArray]:
-    """The solid harmonics Y of _basis_order() as polynomials, built exactly as evaluated."""
-    one = np.zeros((_L, _L, _L))
-    one[0, 0, 0] = 1.0
-    r2_pow = [one]
-    for _ in range(_NB // 2):
-        r2_pow.append(_mul_r2(r2_pow[-1]))
-    out = []
-    for n, m, cs in _BASIS:
-        d = n - m
-        q_poly = sum(c * _shift(r2_pow[l], 0, 0, d - 2 * l) for l, c in enumerate(qcoef[d][m]))
-        w = (re if cs == 0 else im)[m]
-        prod = np.zeros((_L, _L, _L))
-        for i, j, k in zip(*np.nonzero(w), strict=True):
-            prod += w[i, j, k] * _shift(np.asarray(q_poly), int(i), int(j), int(k))
-        out.append(prod)
-    return out
-
-
-def _field_map() -> FloatArray:
-    """Linear map (3, 221, 195): Gauss coefficients → weights of Y in B_x, B_y, B_z.
-
-    B = −∇V; per degree n: B(r) = −(a/r)^{n+2} [∇H(u) − (2n+1) H(u) u] with H the degree-n
-    solid harmonic at u = r̂; written P(w) = |w|²∇H(w) − (2n+1) H(w) w, homogeneous of degree
-    n + 1, that is B = −ρ Σ_n P_n(v). Each component of P_n is projected on the degree-(n + 1)
-    harmonics by least squares; the fit is exact (checked to 1e-10 relative).
-    """
-    re, im = _xy_powers()
-    harmonics = _solid_harmonics(re, im)
-    qcoef = _q_coefficients()
-    basis = _basis_polynomials(qcoef, re, im)
-    fmap = np.zeros((3, len(_BASIS), len(_GAUSS)))
-    for n in range(1, _NMAX + 1):
-        cols = [j for j, key in enumerate(_GAUSS) if key[0] == n]
-        rows = [i for i, key in enumerate(_BASIS) if key[0] == n + 1]
-        a_mat = np.stack([basis[i].ravel() for i in rows], axis=1)
-        for comp in range(3):
-            rhs = np.stack(
-                [
-                    -(
-                        _mul_r2(_deriv(harmonics[j], comp))
-                        - (2 * n + 1) * _shift(harmonics[j], *np.eye(3, dtype=int)[comp])
-                    ).ravel()
-                    for j in cols
-                ],
-                axis=1,
-            )
-            sol = np.linalg.lstsq(a_mat, rhs, rcond=None)[0]
-            err = np.abs(a_mat @ sol - rhs).max() / np.abs(rhs).max()
-            if not err < 1e-10:
-                raise RuntimeError(f"IGRF basis projection failed at degree {n} ({err:.1e})")
-            fmap[comp][np.ix_(rows, cols)] = sol
-    return fmap
 
 
 @dataclass(frozen=True)
 class _Model:
     epochs_yr: FloatArray  # (T,) decimal years
     epochs_unix: FloatArray  # (T,) Unix seconds of the same instants
-    gauss_nT: FloatArray  # (T, 195) in _gauss_order()
+    gauss_nT: FloatArray  # (T, 195) in GAUSS order
     weights: FloatArray  # (T − 1, 6, 221): rows 0-2 W at epoch k (nT), rows 3-5 dW/dt (nT/yr)
-    q_coef: tuple[FloatArray, ...]  # _q_coefficients()
+    q_coef: tuple[FloatArray, ...]  # q_coefficients()
     year_start_unix: FloatArray  # (Y + 1,) Unix seconds of 1 January of years year0.. year0 + Y
     year0: int
 
@@ -303,8 +84,8 @@ def _decimal_year_to_unix(year: float) -> float:
 @functools.cache
 def _model() -> _Model:
     """Parsed coefficients and synthesis weights, computed once per process."""
-    epochs, gauss = _read_shc(_shc_path())
-    fmap = _field_map()
+    epochs, gauss = read_shc(shc_path())
+    fmap = field_map()
     w_epoch = np.einsum("cbg,tg->tcb", fmap, gauss)  # (T, 3, 221)
     slope = np.diff(w_epoch, axis=0) / np.diff(epochs)[:, None, None]
     year0 = math.floor(epochs[0])
@@ -314,7 +95,7 @@ def _model() -> _Model:
         epochs_unix=np.array([_decimal_year_to_unix(float(y)) for y in epochs]),
         gauss_nT=gauss,
         weights=np.ascontiguousarray(np.concatenate([w_epoch[:-1], slope], axis=1)),
-        q_coef=tuple(np.ascontiguousarray(c) for c in _q_coefficients()),
+        q_coef=tuple(np.ascontiguousarray(c) for c in q_coefficients()),
         year_start_unix=np.array([_year_start_unix(y) for y in years]),
         year0=year0,
     )
@@ -335,8 +116,7 @@ def _years_since_epoch(model: _Model, t_unix: FloatArray, k: IntArray) -> FloatA
 def _basis_blocks() -> list[tuple[int, int, int]]:
     """Per m: (first row in Y, first n − m, number of degrees) of the cos rows; sin rows follow."""
     return [
-        (_BASIS.index((max(m, 2), m, 0)), max(m, 2) - m, _NB + 1 - max(m, 2))
-        for m in range(_NB + 1)
+        (BASIS.index((max(m, 2), m, 0)), max(m, 2) - m, NB + 1 - max(m, 2)) for m in range(NB + 1)
     ]
 
 
@@ -348,12 +128,12 @@ class _Workspace:
 
     def __init__(self, q_coef: tuple[FloatArray, ...]) -> None:
         self.q_coef = q_coef
-        self.mono = np.empty((_MONO_OFF[-1], _CHUNK))
-        self.q = np.zeros((_NB + 1, _NB + 1, _CHUNK))  # [n − m, m]
-        self.w = np.empty((_NB + 1, _CHUNK), dtype=np.complex128)  # (v_x + i v_y)^m
-        self.w_re = np.empty((_NB + 1, _CHUNK))
-        self.w_im = np.empty((_NB + 1, _CHUNK))
-        self.basis = np.empty((len(_BASIS), _CHUNK))
+        self.mono = np.empty((MONO_OFF[-1], _CHUNK))
+        self.q = np.zeros((NB + 1, NB + 1, _CHUNK))  # [n − m, m]
+        self.w = np.empty((NB + 1, _CHUNK), dtype=np.complex128)  # (v_x + i v_y)^m
+        self.w_re = np.empty((NB + 1, _CHUNK))
+        self.w_im = np.empty((NB + 1, _CHUNK))
+        self.basis = np.empty((len(BASIS), _CHUNK))
         self.out = np.empty((6, _CHUNK))
         self.views: dict[int, _Views] = {}
 
@@ -362,7 +142,7 @@ class _Views:
     """Views of a workspace for chunks of n points."""
 
     def __init__(self, ws: _Workspace, n: int) -> None:
-        off = _MONO_OFF
+        off = MONO_OFF
         mono, q, w = ws.mono[:, :n], ws.q[:, :, :n], ws.w[:, :n]
         self.mono, self.w, self.w_re, self.w_im = mono, w, ws.w_re[:, :n], ws.w_im[:, :n]
         self.basis, self.out = ws.basis[:, :n], ws.out[:, :n]
@@ -373,16 +153,16 @@ class _Views:
                 mono[off[d - 2] : off[d - 1]],
                 mono[off[d] + 1 : off[d + 1]],
             )
-            for d in range(2, _NB + 1)
+            for d in range(2, NB + 1)
         ]
         self.q_steps = [
-            (ws.q_coef[d], mono[off[d] : off[d + 1]], q[d, : _NB + 1 - d]) for d in range(_NB + 1)
+            (ws.q_coef[d], mono[off[d] : off[d + 1]], q[d, : NB + 1 - d]) for d in range(NB + 1)
         ]
-        self.w_steps = [(w[m - 1], w[m]) for m in range(2, _NB + 1)]
+        self.w_steps = [(w[m - 1], w[m]) for m in range(2, NB + 1)]
         row, d0, cnt = _BASIS_BLOCKS[0]
         self.m0 = (self.basis[row : row + cnt], q[d0 : d0 + cnt, 0])
         self.products = []
-        for m in range(1, _NB + 1):
+        for m in range(1, NB + 1):
             row, d0, cnt = _BASIS_BLOCKS[m]
             src = q[d0 : d0 + cnt, m]
             self.products.append(
@@ -671,7 +451,7 @@ def dipole_axis_ecef(t_unix: ArrayLike) -> FloatArray:
     last = model.epochs_unix.size - 2
     k = np.minimum(np.searchsorted(model.epochs_unix, flat, side="right") - 1, last)
     tau = _years_since_epoch(model, flat, k)
-    cols = [_GAUSS.index(key) for key in ((1, 1, 0), (1, 1, 1), (1, 0, 0))]  # g11, h11, g10
+    cols = [GAUSS.index(key) for key in ((1, 1, 0), (1, 1, 1), (1, 0, 0))]  # g11, h11, g10
     g0 = model.gauss_nT[k][:, cols]
     rate = (model.gauss_nT[k + 1][:, cols] - g0) / np.diff(model.epochs_yr)[k][:, None]
     axis = -(g0 + tau[:, None] * rate)

@@ -176,6 +176,60 @@ def _gap_mask(
     return keep
 
 
+def _orbit_tle(spec: SimulationSpec) -> Tle:
+    """The spec's TLE, or a circular-ish orbit made from its altitude, inclination (default
+    Sun-synchronous) and local time of the ascending node."""
+    if spec.tle is not None:
+        return spec.tle
+    inc = spec.inclination_deg
+    if inc is None:
+        inc = sun_synchronous_inclination_deg(spec.altitude_km, spec.eccentricity)
+    return make_tle(
+        epoch_unix=spec.start_unix,
+        altitude_km=spec.altitude_km,
+        inclination_deg=inc,
+        raan_deg=raan_for_ltan_deg(spec.start_unix, spec.ltan_hours),
+        eccentricity=spec.eccentricity,
+        name="MAGBIAS-SIM",
+    )
+
+
+def _truth(
+    spec: SimulationSpec,
+    tle: Tle,
+    errors: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
+    bias_kept: FloatArray,
+    t_kept: FloatArray,
+) -> dict[str, Any]:
+    """The truth record of a simulation; ``errors`` = (bias0, drift, D, mount)."""
+    bias0, drift, d_matrix, mount = errors
+    return {
+        "bias_nT": bias0.tolist(),
+        "drift_nT_per_day": drift.tolist(),
+        "bias_by_mode_nT": {k: _vec3(b, k).tolist() for k, b in spec.bias_by_mode_nT.items()},
+        "bias_at_end_nT": bias_kept[-1].tolist(),
+        "start": unix_to_iso(spec.start_unix),
+        "end": unix_to_iso(float(t_kept[-1])),
+        "frame": "magnetometer",
+        "time_unit_drift": "day",
+        "scale_matrix": d_matrix.tolist(),
+        "mount": mount.tolist(),
+        "noise_nT": spec.noise_nT,
+        "external_nT": spec.external_nT,
+        "jitter_deg": spec.jitter_deg,
+        "mtq_fraction": spec.mtq_fraction,
+        "gap_fraction": spec.gap_fraction,
+        "step_s": spec.step_s,
+        "hours": spec.hours,
+        "schedule": [{"mode": b.mode, "hours": b.hours} for b in spec.schedule],
+        "tle": [tle.line1, tle.line2],
+        "altitude_km": spec.altitude_km,
+        "inclination_deg": tle.inclination_deg,
+        "samples": int(t_kept.size),
+        "seed": spec.seed,
+    }
+
+
 def simulate(spec: SimulationSpec) -> Simulation:
     """Simulate one stretch of telemetry with known truth (see the module docstring)."""
     rng = np.random.default_rng(spec.seed)
@@ -186,19 +240,7 @@ def simulate(spec: SimulationSpec) -> Simulation:
     if spec.step_s <= 0 or spec.hours <= 0:
         raise ValueError("hours and step_s must be > 0")
 
-    tle = spec.tle
-    if tle is None:
-        inc = spec.inclination_deg
-        if inc is None:
-            inc = sun_synchronous_inclination_deg(spec.altitude_km, spec.eccentricity)
-        tle = make_tle(
-            epoch_unix=spec.start_unix,
-            altitude_km=spec.altitude_km,
-            inclination_deg=inc,
-            raan_deg=raan_for_ltan_deg(spec.start_unix, spec.ltan_hours),
-            eccentricity=spec.eccentricity,
-            name="MAGBIAS-SIM",
-        )
+    tle = _orbit_tle(spec)
 
     n = max(int(np.floor(spec.hours * 3600.0 / spec.step_s + 1e-9)), 1)  # [start, end)
     t = spec.start_unix + np.arange(n, dtype=np.float64) * spec.step_s
@@ -250,31 +292,7 @@ def simulate(spec: SimulationSpec) -> Simulation:
         v_km_s=v[keep],
         mtq=mtq[keep],
     )
-    truth: dict[str, Any] = {
-        "bias_nT": bias0.tolist(),
-        "drift_nT_per_day": drift.tolist(),
-        "bias_by_mode_nT": {k: _vec3(b, k).tolist() for k, b in spec.bias_by_mode_nT.items()},
-        "bias_at_end_nT": bias[keep][-1].tolist(),
-        "start": unix_to_iso(spec.start_unix),
-        "end": unix_to_iso(float(t[keep][-1])),
-        "frame": "magnetometer",
-        "time_unit_drift": "day",
-        "scale_matrix": d_matrix.tolist(),
-        "mount": mount.tolist(),
-        "noise_nT": spec.noise_nT,
-        "external_nT": spec.external_nT,
-        "jitter_deg": spec.jitter_deg,
-        "mtq_fraction": spec.mtq_fraction,
-        "gap_fraction": spec.gap_fraction,
-        "step_s": spec.step_s,
-        "hours": spec.hours,
-        "schedule": [{"mode": b.mode, "hours": b.hours} for b in spec.schedule],
-        "tle": [tle.line1, tle.line2],
-        "altitude_km": spec.altitude_km,
-        "inclination_deg": tle.inclination_deg,
-        "samples": int(keep.sum()),
-        "seed": spec.seed,
-    }
+    truth = _truth(spec, tle, (bias0, drift, d_matrix, mount), bias[keep], t[keep])
     return Simulation(
         telemetry=tm,
         tle=tle,

@@ -104,7 +104,7 @@ def test_coefficient_file_epochs_and_secular_variation() -> None:
     # The last column is 2025 + 5 SV. IGRF-14 SV 2025-2030 (nT/yr), published with the model:
     # g10 12.6, g11 10.0, h11 -21.5.
     g = model.gauss_nT
-    keys = igrf._GAUSS
+    keys = igrf.GAUSS
     for key, sv in (((1, 0, 0), 12.6), ((1, 1, 0), 10.0), ((1, 1, 1), -21.5)):
         j = keys.index(key)
         assert (g[-1, j] - g[-2, j]) / 5.0 == pytest.approx(sv, abs=1e-9)
