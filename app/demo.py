@@ -85,8 +85,14 @@ def demo_window(now_unix: float, days: int = DEMO_DAYS) -> tuple[float, float]:
 
 def simulate_demo(start_unix: float, days: int = DEMO_DAYS, step_s: float = DEMO_STEP_S) -> Any:
     """The demo spacecraft's telemetry (a ``calib_core.simulate.Simulation``)."""
-    from calib_core.ephemeris import make_tle, raan_for_ltan_deg, sun_synchronous_inclination_deg
-    from calib_core.simulate import SimulationSpec, schedule_for, simulate
+    from calib_core import (
+        SimulationSpec,
+        make_tle,
+        raan_for_ltan_deg,
+        schedule_for,
+        simulate,
+        sun_synchronous_inclination_deg,
+    )
 
     tle = make_tle(
         epoch_unix=start_unix,

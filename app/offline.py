@@ -12,12 +12,17 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
-from app.schemas.config import SpacecraftConfig
-from calib_core.estimate import Comparison, estimate, estimate_all
-from calib_core.result import EstimateResult
-from calib_core.telemetry import Telemetry
-from calib_core.timeutil import iso_to_unix
-from calib_core.tle import TleError, parse_tle_text
+from app.spacecraft_config import SpacecraftConfig
+from calib_core import (
+    Comparison,
+    EstimateResult,
+    Telemetry,
+    TleError,
+    estimate,
+    estimate_all,
+    iso_to_unix,
+    parse_tle_text,
+)
 
 
 class _Progress:
@@ -169,7 +174,7 @@ def _triple(text: str, name: str) -> list[float]:
 
 def simulate_command(args: argparse.Namespace) -> int:
     from app.telemetry_io import write_pass_csv
-    from calib_core.simulate import SimulationSpec, schedule_for, simulate
+    from calib_core import SimulationSpec, schedule_for, simulate
 
     say = _Progress(False)
     try:

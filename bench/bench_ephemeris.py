@@ -11,9 +11,9 @@ import time
 
 import numpy as np
 
-from calib_core.ephemeris import make_tle, propagate, sun_synchronous_inclination_deg
+from calib_core import iso_to_unix, make_tle, propagate, sun_synchronous_inclination_deg
 from calib_core.sun import sun_unit_teme
-from calib_core.timeutil import iso_to_unix, unix_to_jd
+from calib_core.timeutil import unix_to_jd
 
 REPEATS = 7
 

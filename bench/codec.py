@@ -18,7 +18,7 @@ import numpy as np
 
 from app.storage.codec import content_hash, decode_telemetry, describe_blob, encode_telemetry
 from app.telemetry_io import iter_samples_csv, iter_samples_json, parse_pass, write_pass_csv
-from calib_core.telemetry import Telemetry
+from calib_core import Telemetry
 
 T0 = 1_773_964_800.0  # 2026-03-20T00:00:00Z
 

@@ -29,10 +29,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from calib_core.config import EstimationConfig
-from calib_core.estimate import estimate
-from calib_core.simulate import SimulationSpec, schedule_for, simulate
-from calib_core.timeutil import iso_to_unix
+from calib_core import (
+    EstimationConfig,
+    SimulationSpec,
+    estimate,
+    iso_to_unix,
+    schedule_for,
+    simulate,
+)
 
 
 def main() -> None:

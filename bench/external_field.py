@@ -21,17 +21,17 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from calib_core.config import EstimationConfig
-from calib_core.estimate import estimate
-from calib_core.result import EstimateResult
-from calib_core.simulate import (
+from calib_core import (
+    EstimateResult,
+    EstimationConfig,
     ScheduleBlock,
     Simulation,
     SimulationSpec,
+    estimate,
+    iso_to_unix,
     schedule_for,
     simulate,
 )
-from calib_core.timeutil import iso_to_unix
 
 START = iso_to_unix("2026-03-20T00:00:00Z")
 BIAS = (1000.0, -800.0, 600.0)

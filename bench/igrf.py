@@ -29,8 +29,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from calib_core.igrf import igrf_ecef, igrf_spherical, igrf_teme
-from calib_core.timeutil import iso_to_unix
+from calib_core import igrf_ecef, igrf_spherical, igrf_teme, iso_to_unix
 
 
 def _best(fn: Callable[[], object], repeat: int) -> float:

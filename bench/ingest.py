@@ -31,7 +31,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pacsv
 
-from calib_core.timeutil import iso_to_unix, unix_to_iso_array
+from calib_core import iso_to_unix, unix_to_iso_array
 
 ROOT = Path(__file__).resolve().parent.parent
 _CLI = (sys.executable, "-m", "app.cli")

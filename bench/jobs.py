@@ -46,8 +46,7 @@ from app.services import passes as pass_svc  # noqa: E402
 from app.services.estimates import estimation_params, store_estimates  # noqa: E402
 from app.services.spacecraft import validate_config  # noqa: E402
 from app.storage.codec import content_hash, encode_telemetry  # noqa: E402
-from calib_core.simulate import SimulationSpec, schedule_for, simulate  # noqa: E402
-from calib_core.timeutil import iso_to_unix  # noqa: E402
+from calib_core import SimulationSpec, iso_to_unix, schedule_for, simulate  # noqa: E402
 
 START = iso_to_unix("2026-03-20T00:00:00Z")
 DAY_S = 86_400.0
@@ -277,7 +276,7 @@ def main() -> int:
             )
             sc10 = add_spacecraft(factory, "BENCH-10HZ", sim10.tle, config)
             store_passes(factory, sc10, sim10.telemetry, parts=24)
-            from calib_core.estimate import estimate
+            from calib_core import estimate
 
             est = estimate(
                 sim10.telemetry.select(slice(0, None, 10)), [sim10.tle], validate_and_build(config)
@@ -297,7 +296,7 @@ def main() -> int:
 
 
 def validate_and_build(config: dict):
-    from app.schemas.config import SpacecraftConfig
+    from app.spacecraft_config import SpacecraftConfig
 
     return SpacecraftConfig.model_validate(config).to_estimation_config()
 

@@ -23,10 +23,15 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from calib_core.config import EstimationConfig
-from calib_core.estimate import estimate
-from calib_core.simulate import SimulationSpec, schedule_for, simulate, true_bias_at
-from calib_core.timeutil import iso_to_unix
+from calib_core import (
+    EstimationConfig,
+    SimulationSpec,
+    estimate,
+    iso_to_unix,
+    schedule_for,
+    simulate,
+    true_bias_at,
+)
 
 CASES: list[tuple[str, dict[str, Any]]] = [
     ("noise 50 nT", {"noise_nT": 50.0}),

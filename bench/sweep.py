@@ -21,10 +21,15 @@ from scipy.spatial.transform import Rotation
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from calib_core.config import EstimationConfig
-from calib_core.estimate import estimate
-from calib_core.simulate import SimulationSpec, schedule_for, simulate, true_bias_at
-from calib_core.timeutil import iso_to_unix
+from calib_core import (
+    EstimationConfig,
+    SimulationSpec,
+    estimate,
+    iso_to_unix,
+    schedule_for,
+    simulate,
+    true_bias_at,
+)
 
 ORBITS = [
     {"altitude_km": 400, "inclination_deg": 51.6},

@@ -23,8 +23,7 @@ from app.demo import seed_demo
 from app.main import create_app
 from app.services.auth import create_key
 from app.services.estimates import store_estimates
-from calib_core.result import EstimateResult
-from calib_core.timeutil import iso_to_unix
+from calib_core import EstimateResult, iso_to_unix
 
 DAY = 86400.0
 

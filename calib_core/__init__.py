@@ -1,10 +1,94 @@
 """calib_core: magnetometer bias estimation from orbit geometry, and its companions.
 
-Pure numerical library (numpy, scipy, sgp4): no web or database code. Vectors are arrays of
-shape (N, 3); times are float64 Unix seconds (UTC); fields in nT; positions in km (TEME).
+Pure numerical library (numpy, scipy, sgp4, pydantic for the configuration): no web or database
+code. Vectors are arrays of shape (N, 3); times are float64 Unix seconds (UTC); fields in nT;
+positions in km (TEME). The names below are the library's public face; modules whose names
+start with ``_`` are internal.
 """
 
-from .config import EstimationConfig
-from .telemetry import Telemetry
+from .config import (
+    GAIN_PRESETS,
+    METHODS,
+    AttitudeLsConfig,
+    CompanionConfig,
+    EstimationConfig,
+    EstimationSettings,
+    OrbitGeometryConfig,
+    SensorSettings,
+    SpacecraftSettings,
+    TwostepConfig,
+    mount_matrix,
+)
+from .context import EstimationInputError
+from .ephemeris import make_tle, propagate, raan_for_ltan_deg, sun_synchronous_inclination_deg
+from .estimate import Comparison, applicable_methods, estimate, estimate_all
+from .igrf import dipole_axis_ecef, igrf_ecef, igrf_spherical, igrf_teme
+from .result import BiasPolynomial, EstimateResult, ModeBias
+from .simulate import (
+    ScheduleBlock,
+    Simulation,
+    SimulationSpec,
+    schedule_for,
+    simulate,
+    true_bias_at,
+)
+from .telemetry import (
+    ALL_COLUMNS,
+    EPHEMERIS_COLUMNS,
+    OPTIONAL_SCALAR_COLUMNS,
+    QUATERNION_COLUMNS,
+    REQUIRED_COLUMNS,
+    Telemetry,
+)
+from .timeutil import iso_to_unix, unix_to_iso, unix_to_iso_array
+from .tle import Tle, TleError, parse_omm, parse_tle, parse_tle_text
 
-__all__ = ["EstimationConfig", "Telemetry"]
+__all__ = [
+    "ALL_COLUMNS",
+    "EPHEMERIS_COLUMNS",
+    "GAIN_PRESETS",
+    "METHODS",
+    "OPTIONAL_SCALAR_COLUMNS",
+    "QUATERNION_COLUMNS",
+    "REQUIRED_COLUMNS",
+    "AttitudeLsConfig",
+    "BiasPolynomial",
+    "CompanionConfig",
+    "Comparison",
+    "EstimateResult",
+    "EstimationConfig",
+    "EstimationInputError",
+    "EstimationSettings",
+    "ModeBias",
+    "OrbitGeometryConfig",
+    "ScheduleBlock",
+    "SensorSettings",
+    "Simulation",
+    "SimulationSpec",
+    "SpacecraftSettings",
+    "Telemetry",
+    "Tle",
+    "TleError",
+    "TwostepConfig",
+    "applicable_methods",
+    "dipole_axis_ecef",
+    "estimate",
+    "estimate_all",
+    "igrf_ecef",
+    "igrf_spherical",
+    "igrf_teme",
+    "iso_to_unix",
+    "make_tle",
+    "mount_matrix",
+    "parse_omm",
+    "parse_tle",
+    "parse_tle_text",
+    "propagate",
+    "raan_for_ltan_deg",
+    "schedule_for",
+    "simulate",
+    "sun_synchronous_inclination_deg",
+    "true_bias_at",
+    "unix_to_iso",
+    "unix_to_iso_array",
+]

@@ -1,17 +1,27 @@
-"""Estimator configuration (the numerical part of a spacecraft's ``config`` object).
+"""Estimator configuration: the one schema of the numerical part of a spacecraft's ``config``.
 
-The service validates the JSON with pydantic (``app.schemas.config``) and hands a plain dict to
-:func:`EstimationConfig.from_dict`; the offline CLI does the same with ``--config``.
+Pydantic models (frozen; unknown keys are errors) with the fields, defaults and checks of the
+configuration reference (docs/configuration.md, "Spacecraft configuration"). The service's
+spacecraft configuration (``app/spacecraft_config.py``) extends :class:`SpacecraftSettings`
+and :class:`EstimationSettings` with its scheduling keys and validates API input through
+them; :func:`EstimationConfig.from_dict` builds the flat configuration the estimators use.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidatorFunctionWrapHandler,
+    field_validator,
+)
+from pydantic_core import PydanticCustomError
 
 METHODS: tuple[str, ...] = ("orbit_geometry", "twostep", "attitude_ls")
 GAIN_PRESETS: dict[str, dict[str, tuple[bool, bool, bool]]] = {
@@ -27,33 +37,8 @@ REFERENCE_MEANS: tuple[str, ...] = ("zero", "igrf")
 #: ring-current field q along the geomagnetic dipole axis (one scalar q per estimate, nT)
 EXTERNAL_FIELDS: tuple[str, ...] = ("none", "ring_current")
 
-
-def _check_external_field(value: str) -> None:
-    if value not in EXTERNAL_FIELDS:
-        raise ValueError(f"external_field must be one of {list(EXTERNAL_FIELDS)}, got {value!r}")
-
-
-def _gains_from(value: Any) -> dict[str, tuple[bool, bool, bool]]:
-    if isinstance(value, str):
-        if value not in GAIN_PRESETS:
-            raise ValueError(
-                f"unknown gains preset {value!r}; use one of {sorted(GAIN_PRESETS)} "
-                'or {"earth": [gx, gy, gz], "sun": [gx, gy, gz]}'
-            )
-        return dict(GAIN_PRESETS[value])
-    if isinstance(value, Mapping):
-        out: dict[str, tuple[bool, bool, bool]] = {}
-        for mode, g in value.items():
-            if mode not in ("earth", "sun"):
-                raise ValueError(f"gains: unknown mode {mode!r}; use 'earth' and 'sun'")
-            gl = list(g)
-            if len(gl) != 3 or any(x not in (0, 1, True, False) for x in gl):
-                raise ValueError(f"gains.{mode} must be three 0/1 values, got {g!r}")
-            out[str(mode)] = (bool(gl[0]), bool(gl[1]), bool(gl[2]))
-        for mode in ("earth", "sun"):
-            out.setdefault(mode, (False, False, False))
-        return out
-    raise ValueError(f"gains must be a preset name or a per-mode mapping, got {value!r}")
+IDENTITY_MOUNT: list[list[float]] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+GainVector = list[int]
 
 
 def mount_matrix(value: Any) -> NDArray[np.float64]:
@@ -66,127 +51,152 @@ def mount_matrix(value: Any) -> NDArray[np.float64]:
     return m
 
 
-@dataclass(frozen=True)
-class OrbitGeometryConfig:
-    gains: Any = "physics"
-    reference_mean: str = "zero"
-    poly_degree: int = 0
-    max_geometric_residual_nT: float = 50.0
-    #: a sample gap longer than this splits a single-mode stretch (s)
-    max_gap_s: float = 120.0
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
 
-    def __post_init__(self) -> None:
-        _gains_from(self.gains)
-        if self.reference_mean not in REFERENCE_MEANS:
-            raise ValueError(
-                f"reference_mean must be one of {list(REFERENCE_MEANS)}, "
-                f"got {self.reference_mean!r}"
-            )
-        if not (0 <= int(self.poly_degree) <= 5):
-            raise ValueError("poly_degree must be an integer from 0 to 5")
-        if not self.max_geometric_residual_nT > 0:
-            raise ValueError("max_geometric_residual_nT must be > 0")
-        if not self.max_gap_s > 0:
-            raise ValueError("max_gap_s must be > 0")
+
+class OrbitGeometryConfig(_Section):
+    gains: (
+        Literal["physics", "patent-claims", "patent-description"]
+        | dict[Literal["earth", "sun"], GainVector]
+    ) = "physics"
+    reference_mean: Literal["zero", "igrf"] = "zero"
+    poly_degree: int = Field(0, ge=0, le=5)
+    max_geometric_residual_nT: float = Field(50.0, gt=0)
+    max_gap_s: float = Field(120.0, gt=0, description="a gap longer than this splits a stretch (s)")
+
+    @field_validator("gains")
+    @classmethod
+    def _gains01(cls, v: Any) -> Any:
+        if isinstance(v, dict):
+            for mode, g in v.items():
+                if len(g) != 3 or any(x not in (0, 1) for x in g):
+                    raise ValueError(f"gains.{mode} must be three 0/1 values")
+        return v
 
     @property
     def gain_table(self) -> dict[str, tuple[bool, bool, bool]]:
-        return _gains_from(self.gains)
+        """Per mode, which components of its transformation frame give rows."""
+        if isinstance(self.gains, str):
+            return dict(GAIN_PRESETS[self.gains])
+        out = {str(m): (bool(g[0]), bool(g[1]), bool(g[2])) for m, g in self.gains.items()}
+        for mode in ("earth", "sun"):
+            out.setdefault(mode, (False, False, False))
+        return out
 
 
-@dataclass(frozen=True)
-class TwostepConfig:
+class CompanionConfig(_Section):
+    """Settings shared by the companion estimators ``twostep`` and ``attitude_ls``."""
+
+    #: also estimate the symmetric scale/non-orthogonality matrix D
     full: bool = False
     #: decimate to at most this sample rate before estimating (Hz); the field varies slowly
-    max_rate_Hz: float = 0.2
-    #: magnitude residuals beyond this many robust sigmas get weight 0
-    clip_sigma: float = 4.0
-    #: co-estimate a uniform ring-current field along the dipole axis ("ring_current") or not
-    external_field: str = "ring_current"
+    max_rate_Hz: float = Field(0.2, gt=0)
+    #: residuals beyond this many robust sigmas get weight 0
+    clip_sigma: float = Field(4.0, gt=1)
+    external_field: Literal["none", "ring_current"] = Field(
+        "ring_current",
+        description="co-estimate a uniform ring-current field along the dipole axis",
+    )
 
-    def __post_init__(self) -> None:
-        _check_external_field(self.external_field)
-
-
-@dataclass(frozen=True)
-class AttitudeLsConfig:
-    full: bool = False
-    max_rate_Hz: float = 0.2
-    #: iteratively reweighted least squares: residuals beyond this many robust sigmas get weight 0
-    clip_sigma: float = 4.0
-    #: co-estimate a uniform ring-current field along the dipole axis ("ring_current") or not
-    external_field: str = "ring_current"
-
-    def __post_init__(self) -> None:
-        _check_external_field(self.external_field)
+    @field_validator("external_field", mode="wrap")
+    @classmethod
+    def _external_field(cls, v: Any, handler: ValidatorFunctionWrapHandler) -> Any:
+        if v not in EXTERNAL_FIELDS:
+            raise PydanticCustomError(
+                "literal_error",
+                "external_field must be one of {expected}, got {got}",
+                {"expected": list(EXTERNAL_FIELDS), "got": repr(v)},
+            )
+        return handler(v)
 
 
-@dataclass(frozen=True)
-class EstimationConfig:
-    method: str = "orbit_geometry"
+class TwostepConfig(CompanionConfig):
+    """``twostep``: attitude-independent bias (and D) from field magnitudes."""
+
+
+class AttitudeLsConfig(CompanionConfig):
+    """``attitude_ls``: bias (and D) by least squares with the measured attitude."""
+
+
+class EstimationSettings(_Section):
+    """The numerical keys of the ``estimation`` object."""
+
+    method: Literal["orbit_geometry", "twostep", "attitude_ls", "all"] = "orbit_geometry"
     per_mode: bool = False
-    orbit_geometry: OrbitGeometryConfig = field(default_factory=OrbitGeometryConfig)
-    twostep: TwostepConfig = field(default_factory=TwostepConfig)
-    attitude_ls: AttitudeLsConfig = field(default_factory=AttitudeLsConfig)
-    max_sigma_nT: float = 200.0
+    orbit_geometry: OrbitGeometryConfig = Field(default_factory=OrbitGeometryConfig)
+    twostep: TwostepConfig = Field(default_factory=TwostepConfig)
+    attitude_ls: AttitudeLsConfig = Field(default_factory=AttitudeLsConfig)
+    max_sigma_nT: float = Field(200.0, gt=0)
     #: a-priori 1-sigma bound on each bias component (nT); it regularises directions the data do
     #: not determine, which then come out with sigma ~ this value and are reported invalid
-    bias_prior_nT: float = 1.0e4
+    bias_prior_nT: float = Field(
+        1.0e4, gt=0, description="a-priori 1-sigma bound of each bias component (nT)"
+    )
     #: 1-sigma error of the reference field in window/batch averages (IGRF-14 omissions and the
     #: unmodelled external field, quiet conditions), added in quadrature to the sigma of every
     #: estimate that uses the field model; it does not average down with more data
-    model_error_nT: float = 10.0
-    mount: tuple[tuple[float, ...], ...] = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
-    sensor_range_nT: float = 100_000.0
+    model_error_nT: float = Field(
+        10.0,
+        ge=0,
+        description="1-sigma reference-field error added to field-model-based sigmas (nT)",
+    )
 
-    def __post_init__(self) -> None:
-        if self.method not in METHODS and self.method != "all":
-            raise ValueError(f"method must be one of {[*METHODS, 'all']}, got {self.method!r}")
-        if not self.max_sigma_nT > 0:
-            raise ValueError("max_sigma_nT must be > 0")
-        if not self.model_error_nT >= 0:
-            raise ValueError("model_error_nT must be >= 0")
-        mount_matrix(self.mount)
+
+class SensorSettings(_Section):
+    """The magnetometer's mounting and range."""
+
+    mount: list[list[float]] = Field(
+        default_factory=lambda: [list(r) for r in IDENTITY_MOUNT],
+        description="magnetometer-to-body rotation, v_body = mount @ v_mag",
+    )
+    sensor_range_nT: float = Field(100_000.0, gt=0)
+
+    @field_validator("mount")
+    @classmethod
+    def _mount(cls, v: list[list[float]]) -> list[list[float]]:
+        mount_matrix(v)
+        return v
 
     @property
     def mount_matrix(self) -> NDArray[np.float64]:
         return np.asarray(self.mount, dtype=np.float64)
 
+
+class SpacecraftSettings(SensorSettings):
+    """The numerical part of a spacecraft's ``config`` object (nested as in the API)."""
+
+    estimation: EstimationSettings = Field(default_factory=EstimationSettings)
+
+
+class EstimationConfig(SensorSettings, EstimationSettings):
+    """What the estimators read: the ``estimation`` keys and the sensor's, in one flat object."""
+
     @staticmethod
     def from_dict(cfg: Mapping[str, Any] | None) -> EstimationConfig:
-        """Build from a spacecraft ``config`` object (see interfaces.md); unknown keys ignored."""
+        """Build from a spacecraft ``config`` object; keys the estimators do not use (the
+        service's scheduling keys, unknown ones) are ignored."""
         cfg = dict(cfg or {})
         est = dict(cfg.get("estimation") or {})
-        og = dict(est.get("orbit_geometry") or {})
-        ts = dict(est.get("twostep") or {})
-        al = dict(est.get("attitude_ls") or {})
-        kwargs: dict[str, Any] = {}
-        for key in ("method", "per_mode", "max_sigma_nT", "bias_prior_nT", "model_error_nT"):
-            if key in est:
-                kwargs[key] = est[key]
+        data: dict[str, Any] = {}
+        for key, field in EstimationSettings.model_fields.items():
+            if key not in est:
+                continue
+            section = field.annotation if isinstance(field.annotation, type) else None
+            if section is not None and issubclass(section, _Section):
+                known = section.model_fields
+                data[key] = {k: v for k, v in dict(est[key] or {}).items() if k in known}
+            else:
+                data[key] = est[key]
         if "mount" in cfg:
-            kwargs["mount"] = tuple(tuple(float(x) for x in row) for row in cfg["mount"])
+            data["mount"] = [[float(x) for x in row] for row in cfg["mount"]]
         if "sensor_range_nT" in cfg:
-            kwargs["sensor_range_nT"] = float(cfg["sensor_range_nT"])
-        known_og = {f for f in OrbitGeometryConfig.__dataclass_fields__}
-        return EstimationConfig(
-            orbit_geometry=OrbitGeometryConfig(**{k: v for k, v in og.items() if k in known_og}),
-            twostep=TwostepConfig(
-                **{k: v for k, v in ts.items() if k in TwostepConfig.__dataclass_fields__}
-            ),
-            attitude_ls=AttitudeLsConfig(
-                **{k: v for k, v in al.items() if k in AttitudeLsConfig.__dataclass_fields__}
-            ),
-            **kwargs,
-        )
+            data["sensor_range_nT"] = float(cfg["sensor_range_nT"])
+        return EstimationConfig.model_validate(data)
 
     def to_dict(self) -> dict[str, Any]:
         """The configuration as JSON-ready data (echoed in every result)."""
-        d = asdict(self)
-        d["mount"] = [list(r) for r in self.mount]
-        return d
+        return self.model_dump(mode="json")
 
     def with_method(self, method: str) -> EstimationConfig:
-        from dataclasses import replace
-
-        return replace(self, method=method)
+        return EstimationConfig.model_validate({**self.model_dump(), "method": method})

@@ -12,8 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from calib_core.telemetry import Telemetry
-from calib_core.timeutil import iso_to_unix, unix_to_iso_array
+from calib_core import Telemetry, iso_to_unix, unix_to_iso_array
 
 #: ISS element set (CelesTrak example, valid checksums); catalogue number 25544
 TLE_ISS = [

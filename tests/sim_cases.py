@@ -8,8 +8,14 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from calib_core.simulate import ScheduleBlock, Simulation, SimulationSpec, schedule_for, simulate
-from calib_core.timeutil import iso_to_unix
+from calib_core import (
+    ScheduleBlock,
+    Simulation,
+    SimulationSpec,
+    iso_to_unix,
+    schedule_for,
+    simulate,
+)
 
 START = iso_to_unix("2026-03-20T00:00:00Z")
 BIAS = (1000.0, -800.0, 600.0)

@@ -18,7 +18,7 @@ from app.api.routes.passes import _read_body
 from app.main import create_app
 from app.services.errors import PayloadTooLargeError
 from app.settings import Settings
-from calib_core.timeutil import unix_to_iso
+from calib_core import unix_to_iso
 from tests.conftest import problem_of, table_counts
 from tests.factories import (
     T0_UNIX,

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from fastapi.testclient import TestClient
 
-from app.schemas.config import SpacecraftConfig
-from calib_core.tle import parse_tle
+from app.spacecraft_config import SpacecraftConfig
+from calib_core import parse_tle
 from tests.conftest import problem_of, table_counts
 from tests.factories import TLE_ISS, spacecraft_payload, tle_variant
 

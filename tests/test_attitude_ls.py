@@ -7,13 +7,17 @@ import dataclasses
 import numpy as np
 import pytest
 
+from calib_core import (
+    EstimateResult,
+    EstimationConfig,
+    EstimationInputError,
+    Simulation,
+    Telemetry,
+    estimate,
+    true_bias_at,
+)
 from calib_core.attitude_ls import estimate_attitude_ls
-from calib_core.config import EstimationConfig
-from calib_core.context import Context, EstimationInputError
-from calib_core.estimate import estimate
-from calib_core.result import EstimateResult
-from calib_core.simulate import Simulation, true_bias_at
-from calib_core.telemetry import Telemetry
+from calib_core.context import Context
 from tests.sim_cases import RING_CURRENT_NT, assert_honest, scenario
 from tests.test_twostep import BIAS_TRUE, D_TRUE, _clean_sim
 

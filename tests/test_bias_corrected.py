@@ -18,9 +18,7 @@ from app.services import corrected as corr
 from app.services import passes as pass_svc
 from app.storage.codec import content_hash, encode_telemetry
 from app.telemetry_io import iter_samples_csv
-from calib_core.result import EstimateResult
-from calib_core.telemetry import Telemetry
-from calib_core.timeutil import unix_to_iso, unix_to_iso_array
+from calib_core import EstimateResult, Telemetry, unix_to_iso, unix_to_iso_array
 from tests.factories import T0_UNIX, make_telemetry, spacecraft_payload, telemetry_csv
 from tests.test_bias_factory import HOUR_S, make_result, store
 

@@ -12,7 +12,7 @@ from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
 from app.db.session import write_session
-from calib_core.timeutil import unix_to_iso
+from calib_core import unix_to_iso
 from tests.conftest import problem_of
 from tests.factories import T0_UNIX, spacecraft_payload
 from tests.test_bias_factory import HOUR_S, make_result, store

@@ -11,7 +11,7 @@ from sqlalchemy.orm import Session
 
 from app.db.jobs_models import Estimate
 from app.services.estimates import store_estimates
-from calib_core.result import BiasPolynomial, EstimateResult, ModeBias
+from calib_core import BiasPolynomial, EstimateResult, ModeBias
 from tests.factories import T0_UNIX
 
 HOUR_S = 3600.0

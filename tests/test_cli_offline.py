@@ -10,8 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from calib_core.simulate import true_bias_at
-from calib_core.timeutil import iso_to_unix
+from calib_core import iso_to_unix, true_bias_at
 
 
 def _magbias(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:

@@ -16,7 +16,7 @@ import pytest
 from app.storage import content_hash, decode_telemetry, encode_telemetry
 from app.storage.codec import FORMAT_VERSION, describe_blob
 from app.telemetry_io import parse_pass, write_pass_csv
-from calib_core.telemetry import Telemetry
+from calib_core import Telemetry
 
 T0 = 1_773_964_800.0
 BITS, DECIMAL = 1, 2

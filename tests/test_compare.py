@@ -10,14 +10,21 @@ from functools import cache
 import numpy as np
 import pytest
 
+from calib_core import (
+    EstimationConfig,
+    Simulation,
+    SimulationSpec,
+    dipole_axis_ecef,
+    estimate,
+    estimate_all,
+    iso_to_unix,
+    schedule_for,
+    simulate,
+    true_bias_at,
+)
 from calib_core._blocks import cluster_ids, make_blocks
 from calib_core._covariance import batch_covariance
 from calib_core._ring_current import ring_current_axis_teme
-from calib_core.config import EstimationConfig
-from calib_core.estimate import estimate, estimate_all
-from calib_core.igrf import dipole_axis_ecef
-from calib_core.simulate import Simulation, SimulationSpec, schedule_for, simulate, true_bias_at
-from calib_core.timeutil import iso_to_unix
 from tests.sim_cases import START, assert_honest, scenario
 
 # --------------------------------------------------------------------------------------------

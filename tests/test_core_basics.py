@@ -5,15 +5,15 @@ import datetime as dt
 import numpy as np
 import pytest
 
-from calib_core.config import GAIN_PRESETS, EstimationConfig
-from calib_core.telemetry import Telemetry
-from calib_core.timeutil import (
-    decimal_year,
+from calib_core import (
+    GAIN_PRESETS,
+    EstimationConfig,
+    Telemetry,
     iso_to_unix,
     unix_to_iso,
     unix_to_iso_array,
-    unix_to_jd,
 )
+from calib_core.timeutil import decimal_year, unix_to_jd
 
 
 def test_iso_round_trip_and_reference_epoch() -> None:
@@ -83,3 +83,29 @@ def test_config_rejects_bad_values_with_alternatives() -> None:
         EstimationConfig.from_dict({"mount": [[2, 0, 0], [0, 1, 0], [0, 0, 1]]})
     with pytest.raises(ValueError, match="reference_mean"):
         EstimationConfig.from_dict({"estimation": {"orbit_geometry": {"reference_mean": "x"}}})
+
+
+def test_the_service_config_is_the_core_schema_plus_its_schedule() -> None:
+    from pydantic import ValidationError
+
+    from app.spacecraft_config import SpacecraftConfig
+    from calib_core import SpacecraftSettings
+
+    assert issubclass(SpacecraftConfig, SpacecraftSettings)
+    cfg = SpacecraftConfig.model_validate(
+        {"mount": [[0, -1, 0], [1, 0, 0], [0, 0, 1]], "estimation": {"twostep": {"clip_sigma": 3}}}
+    )
+    est = cfg.to_estimation_config("twostep")
+    assert est.method == "twostep" and est.twostep.clip_sigma == 3.0
+    assert est.mount_matrix.tolist() == [[0, -1, 0], [1, 0, 0], [0, 0, 1]]
+    assert (
+        est.to_dict()
+        == EstimationConfig.from_dict(cfg.model_dump()).with_method("twostep").to_dict()
+    )
+    with pytest.raises(ValidationError) as bad:
+        SpacecraftConfig.model_validate({"estimation": {"attitude_ls": {"clip_sigma": 0.5}}})
+    assert bad.value.errors()[0]["loc"] == ("estimation", "attitude_ls", "clip_sigma")
+    # the estimators ignore the service's keys; the service rejects keys nobody knows
+    assert EstimationConfig.from_dict({"estimation": {"schedule": "x", "nope": 1}}).method
+    with pytest.raises(ValidationError, match="nope"):
+        SpacecraftConfig.model_validate({"estimation": {"nope": 1}})

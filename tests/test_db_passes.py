@@ -16,7 +16,7 @@ from fastapi.testclient import TestClient
 from app.services import passes as svc
 from app.services.errors import NotFoundError
 from app.telemetry_io import parse_pass
-from calib_core.telemetry import Telemetry
+from calib_core import Telemetry
 from tests.conftest import LiveServer, bearer
 from tests.factories import (
     T0_UNIX,

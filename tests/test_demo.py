@@ -17,7 +17,7 @@ from app.db.session import make_engine, make_sessionmaker
 from app.jobs.worker import Worker
 from app.services.passes import load_samples
 from app.settings import Settings
-from calib_core.simulate import true_bias_at
+from calib_core import true_bias_at
 from tests.conftest import live_server
 from tests.factories import spacecraft_payload
 from tests.sim_cases import HONESTY_FLOOR_NT

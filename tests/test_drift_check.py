@@ -10,9 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from calib_core.config import EstimationConfig
-from calib_core.estimate import estimate, estimate_all
-from calib_core.simulate import true_bias_at
+from calib_core import EstimationConfig, estimate, estimate_all, true_bias_at
 from tests.sim_cases import assert_honest, scenario
 
 DAY_S = 86400.0

@@ -29,9 +29,7 @@ from sqlalchemy import text
 
 from app.db.session import make_engine
 from app.telemetry_io import iter_samples_csv, write_pass_csv
-from calib_core.result import EstimateResult
-from calib_core.simulate import Simulation, SimulationSpec, schedule_for, simulate
-from calib_core.telemetry import Telemetry
+from calib_core import EstimateResult, Simulation, SimulationSpec, Telemetry, schedule_for, simulate
 from tests.conftest import PG_URL, LiveServer, live_server, postgres_schema_url
 from tests.sim_cases import BIAS, START, scenario
 

@@ -9,18 +9,19 @@ import numpy as np
 import pytest
 
 import calib_core.ephemeris as ephemeris
-from calib_core.constants import MU_EARTH_KM3_S2, R_EARTH_EQUATORIAL_KM
-from calib_core.ephemeris import (
+from calib_core import (
+    Tle,
+    iso_to_unix,
     make_tle,
-    orbit_phase_rad,
-    orbital_period_s,
+    parse_tle,
     propagate,
     raan_for_ltan_deg,
     sun_synchronous_inclination_deg,
 )
+from calib_core.constants import MU_EARTH_KM3_S2, R_EARTH_EQUATORIAL_KM
+from calib_core.ephemeris import orbit_phase_rad, orbital_period_s
 from calib_core.sun import sun_right_ascension_rad
-from calib_core.timeutil import iso_to_unix, unix_to_jd
-from calib_core.tle import Tle, parse_tle
+from calib_core.timeutil import unix_to_jd
 
 POS_TOL_KM = 1e-3  # 1 m
 VEL_TOL_KM_S = 1e-6  # 1 mm/s

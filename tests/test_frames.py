@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from calib_core import iso_to_unix
 from calib_core.frames import (
     ecef_to_spherical,
     ecef_to_teme,
@@ -22,7 +23,7 @@ from calib_core.frames import (
     teme_to_ecef,
     teme_to_ecef_rows,
 )
-from calib_core.timeutil import iso_to_unix, unix_to_jd
+from calib_core.timeutil import unix_to_jd
 
 MU_KM3_S2 = 398600.8
 ROT_TOL = 1e-12  # orthonormality / determinant tolerance (dimensionless)

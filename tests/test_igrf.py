@@ -8,10 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from calib_core import igrf
+from calib_core import igrf, igrf_ecef, igrf_spherical, igrf_teme, iso_to_unix
 from calib_core.frames import ecef_to_teme, teme_to_ecef
-from calib_core.igrf import igrf_ecef, igrf_spherical, igrf_teme
-from calib_core.timeutil import decimal_year, iso_to_unix
+from calib_core.timeutil import decimal_year
 
 # Two exact syntheses of the same coefficients at the same epoch differ by rounding only
 # (observed ~1e-10 nT); the requirement is 0.1 nT.

@@ -14,7 +14,7 @@ from fastapi.testclient import TestClient
 from app.jobs.worker import Worker
 from app.settings import Settings
 from app.telemetry_io import write_pass_csv
-from calib_core.simulate import Simulation, SimulationSpec, schedule_for, simulate
+from calib_core import Simulation, SimulationSpec, schedule_for, simulate
 from tests.conftest import problem_of
 from tests.factories import make_telemetry, spacecraft_payload, telemetry_csv
 from tests.sim_cases import BIAS, START

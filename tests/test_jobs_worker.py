@@ -17,7 +17,7 @@ from app.jobs import queue
 from app.jobs.tasks import StoreFn, TaskContext
 from app.jobs.worker import Worker
 from app.settings import Settings
-from calib_core.context import EstimationInputError
+from calib_core import EstimationInputError
 
 
 @pytest.fixture

@@ -7,12 +7,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from calib_core.config import EstimationConfig
+from calib_core import EstimationConfig, Telemetry, estimate, true_bias_at
 from calib_core.context import Context
-from calib_core.estimate import estimate
 from calib_core.orbit_geometry import find_windows
-from calib_core.simulate import true_bias_at
-from calib_core.telemetry import Telemetry
 from tests.sim_cases import assert_honest, scenario
 
 

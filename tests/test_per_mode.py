@@ -9,10 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from calib_core.config import EstimationConfig
-from calib_core.estimate import estimate
-from calib_core.result import EstimateResult
-from calib_core.simulate import true_bias_at
+from calib_core import EstimateResult, EstimationConfig, estimate, true_bias_at
 from tests.sim_cases import RING_CURRENT_NT, assert_honest, scenario
 
 METHODS = ("orbit_geometry", "twostep", "attitude_ls")

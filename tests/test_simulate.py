@@ -5,9 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from calib_core import SimulationSpec, igrf_teme, schedule_for, simulate, true_bias_at
 from calib_core.frames import lvlh_rows, quat_to_rows_body_to_eci, sun_pointing_rows
-from calib_core.igrf import igrf_teme
-from calib_core.simulate import SimulationSpec, schedule_for, simulate, true_bias_at
 from calib_core.sun import sun_unit_teme
 from tests.sim_cases import START, scenario
 

@@ -14,9 +14,9 @@ import erfa
 import numpy as np
 import pytest
 
+from calib_core import iso_to_unix
 from calib_core.constants import AU_KM
 from calib_core.sun import sun_position_teme_km, sun_right_ascension_rad, sun_unit_teme
-from calib_core.timeutil import iso_to_unix
 
 REQUIREMENT_DEG = 0.01  # the specified accuracy
 DOCUMENTED_DEG = 0.001  # what the module documents (a few arcsec)

@@ -30,8 +30,7 @@ from app.telemetry_io import (
     parse_pass,
     write_pass_csv,
 )
-from calib_core.telemetry import Telemetry
-from calib_core.timeutil import unix_to_iso
+from calib_core import Telemetry, unix_to_iso
 
 T0 = 1_773_964_800.0  # 2026-03-20T00:00:00Z
 CSV = "text/csv"

@@ -8,8 +8,8 @@ import re
 import numpy as np
 import pytest
 
-from calib_core.ephemeris import propagate
-from calib_core.tle import TleError, parse_omm, parse_tle, parse_tle_text, tle_checksum
+from calib_core import TleError, parse_omm, parse_tle, parse_tle_text, propagate
+from calib_core.tle import tle_checksum
 
 # ISS element set, as printed in Vallado et al. 2006 (AIAA 2006-6753) and many tutorials
 L1 = "1 25544U 98067A   08264.51782528 -.00002182  00000-0 -11606-4 0  2927"

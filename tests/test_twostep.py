@@ -9,12 +9,18 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from app.schemas.config import SpacecraftConfig
-from calib_core.config import EstimationConfig
-from calib_core.estimate import estimate
-from calib_core.result import EstimateResult
-from calib_core.simulate import Simulation, SimulationSpec, schedule_for, simulate, true_bias_at
-from calib_core.telemetry import Telemetry
+from app.spacecraft_config import SpacecraftConfig
+from calib_core import (
+    EstimateResult,
+    EstimationConfig,
+    Simulation,
+    SimulationSpec,
+    Telemetry,
+    estimate,
+    schedule_for,
+    simulate,
+    true_bias_at,
+)
 from tests.sim_cases import RING_CURRENT_NT, START, assert_honest, scenario
 
 #: scale/non-orthogonality of the exactness checks (symmetric, magnetometer frame)

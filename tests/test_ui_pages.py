@@ -17,7 +17,7 @@ from app.db.jobs_models import Job
 from app.db.session import write_session
 from app.services.auth import list_keys, revoke_key
 from app.services.estimates import store_estimates
-from calib_core.result import EstimateResult
+from calib_core import EstimateResult
 from tests.factories import T0_UNIX, pass_csv, spacecraft_payload
 
 DAY = 86400.0

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from app.ui import plots
-from calib_core.timeutil import iso_to_unix
+from calib_core import iso_to_unix
 
 NS = {"s": "http://www.w3.org/2000/svg"}
 SVG = "{http://www.w3.org/2000/svg}"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 from app.services.errors import InvalidInputError
-from calib_core.timeutil import iso_to_unix
+from calib_core import iso_to_unix
 
 
 def parse_time(value: str | None, name: str) -> float | None:

@@ -9,8 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from app.db.models import ApiKey, Pass, TleRecord
 from app.services.spacecraft import SpacecraftView
-from calib_core.timeutil import unix_to_iso
-from calib_core.tle import parse_tle
+from calib_core import parse_tle, unix_to_iso
 
 EXAMPLE_TLE: Any = [
     "1 25544U 98067A   08264.51782528 -.00002182  00000-0 -11606-4 0  2927",

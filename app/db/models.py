@@ -58,7 +58,7 @@ class Spacecraft(Base):
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     name: Mapped[str] = mapped_column(String(200), unique=True)
     norad_id: Mapped[int] = mapped_column(Integer, index=True)
-    #: the full normalised configuration (app.schemas.config.SpacecraftConfig, defaults filled)
+    #: the full normalised configuration (app.spacecraft_config.SpacecraftConfig, defaults filled)
     config: Mapped[dict[str, Any]] = mapped_column(JSON)
     created_at: Mapped[dt.datetime] = mapped_column(UtcDateTime(), default=utcnow)
     updated_at: Mapped[dt.datetime] = mapped_column(UtcDateTime(), default=utcnow)

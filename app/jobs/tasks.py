@@ -17,14 +17,13 @@ from typing import Any
 from pydantic import ValidationError
 from sqlalchemy.orm import Session, sessionmaker
 
-from app.schemas.config import SpacecraftConfig
 from app.services import estimates as est_svc
 from app.services import passes as pass_svc
 from app.services import spacecraft as sc_svc
 from app.services.errors import InvalidInputError, NotFoundError
 from app.settings import Settings
-from calib_core.context import EstimationInputError
-from calib_core.timeutil import unix_to_iso
+from app.spacecraft_config import SpacecraftConfig
+from calib_core import EstimationInputError, unix_to_iso
 
 from .queue import ClaimedJob
 
@@ -67,7 +66,7 @@ def _config(params: Mapping[str, Any]) -> SpacecraftConfig:
 
 def run_estimation(ctx: TaskContext) -> StoreFn:
     """The ``estimation`` task (module docstring)."""
-    from calib_core.estimate import estimate, estimate_all
+    from calib_core import estimate, estimate_all
 
     job = ctx.job
     p = job.params

@@ -33,8 +33,7 @@ from app.db.jobs_models import Estimate, Job
 from app.db.models import Pass, Spacecraft, utcnow
 from app.db.session import is_postgres
 from app.jobs import queue
-from calib_core.result import EstimateResult
-from calib_core.timeutil import unix_to_iso
+from calib_core import EstimateResult, unix_to_iso
 
 from . import spacecraft as sc_svc
 from .errors import InvalidInputError, NotFoundError

@@ -23,8 +23,7 @@ from app import telemetry_io as tio
 from app.db.models import Pass, PassData, Spacecraft
 from app.db.session import is_postgres, write_session
 from app.storage.codec import content_hash, decode_telemetry, encode_telemetry
-from calib_core.telemetry import Telemetry
-from calib_core.timeutil import unix_to_iso
+from calib_core import Telemetry, unix_to_iso
 
 from .errors import (
     InvalidInputError,

@@ -12,8 +12,8 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from app.db.models import Spacecraft, TleRecord, utcnow
-from app.schemas.config import SpacecraftConfig
-from calib_core.tle import Tle, TleError, parse_tle
+from app.spacecraft_config import SpacecraftConfig
+from calib_core import Tle, TleError, parse_tle
 
 from .errors import DuplicateNameError, InvalidInputError, InvalidTleError, NotFoundError
 

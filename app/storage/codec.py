@@ -46,7 +46,7 @@ import numpy as np
 import zstandard
 from numpy.typing import NDArray
 
-from calib_core.telemetry import ALL_COLUMNS, EPHEMERIS_COLUMNS, QUATERNION_COLUMNS, Telemetry
+from calib_core import ALL_COLUMNS, EPHEMERIS_COLUMNS, QUATERNION_COLUMNS, Telemetry
 
 __all__ = [
     "FORMAT_VERSION",

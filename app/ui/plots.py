@@ -24,7 +24,7 @@ from html import escape
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from calib_core.timeutil import unix_to_iso
+from calib_core import unix_to_iso
 
 FloatArray = NDArray[np.float64]
 

@@ -23,7 +23,7 @@ from app.services import estimates as est_svc
 from app.services import passes as pass_svc
 from app.services import spacecraft as sc_svc
 from app.services.errors import NotFoundError
-from calib_core.timeutil import iso_to_unix, unix_to_iso
+from calib_core import iso_to_unix, unix_to_iso
 
 from . import plots
 

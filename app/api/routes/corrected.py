@@ -11,7 +11,7 @@ from app.api.deps import SessionDep, SessionFactoryDep, Viewer
 from app.api.params import parse_time
 from app.api.problems import problem_responses
 from app.services import corrected as svc
-from calib_core.timeutil import unix_to_iso
+from calib_core import unix_to_iso
 
 router = APIRouter(prefix="/spacecraft/{spacecraft_id}/corrected", tags=["corrected"])
 

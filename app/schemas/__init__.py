@@ -1,1 +1,0 @@
-"""Pydantic API schemas (separate from the ORM models in app.db.models)."""
