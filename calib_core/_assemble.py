@@ -1,8 +1,8 @@
 """The result of a companion estimator (``twostep``, ``attitude_ls``) from its :class:`Fit`.
 
-Fills the result fields as ``orbit_geometry`` does (the spec's interfaces.md, "Result fields";
-magnetometer frame, nT): bias and sigma per group, the time-weighted common bias of per-mode
-groups, validity per axis, the validity span and the diagnostics. Sigma per axis is
+Fills the result fields as ``orbit_geometry`` does (docs/methods.md, "Result fields and
+diagnostics"; magnetometer frame, nT): bias and sigma per group, the time-weighted common bias
+of per-mode groups, validity per axis, the validity span and the diagnostics. Sigma per axis is
 sqrt(statistical^2 + ``model_error_nT``^2); the reason is in docs/methods_derivations.md,
 "Model error".
 """
@@ -180,7 +180,7 @@ def _add_reason(diag: dict[str, Any], fit: Fit, why: dict[str, str], valid: Bool
 
 
 def assemble_result(ctx: Context, fit: Fit) -> EstimateResult:
-    """The result fields as ``orbit_geometry`` fills them (interfaces.md, "Result fields").
+    """The result fields as ``orbit_geometry`` fills them (docs/methods.md, "Result fields").
 
     Sigma per axis is sqrt(statistical^2 + ``model_error_nT``^2). An axis of a group is valid when
     its sigma is at most ``max_sigma_nT``, the time-correlated

@@ -1,17 +1,8 @@
 """Split-half drift check of a constant-bias estimate (``twostep``, ``attitude_ls``).
 
-Those estimators fit one constant bias to the whole span, which is the bias near the data's
-mid-time; the result reports it as the bias at the epoch (the end of the data). If the bias
-drifts, the two differ by the drift over half the span, and the estimator's sigma, made from
-residual scatter, does not show it (a drifting bias of 100 nT/day over 48 h gave errors of
-100 nT at sigma 15 nT). The check re-runs the estimator on the first and the second half of
-the usable samples: where the two halves differ by more than ``DRIFT_SIGNIFICANT`` sigmas of
-the difference (their own sigmas without the reference-field error ``model_error_nT``, which
-both share and which cancels in the difference) on any axis, the bias is not constant: on
-every axis the rate (b2 - b1) / (t2 - t1), extrapolated from the constant fit's mid-time to
-the epoch, is added in quadrature to sigma (and an axis whose sigma then exceeds
-``max_sigma_nT`` is invalid). ``orbit_geometry`` has its own
-model-order check instead.
+The estimator is re-run on each half of the usable samples; where the halves differ by more
+than ``DRIFT_SIGNIFICANT`` sigmas on any axis, the drift extrapolated to the epoch is added in
+quadrature to sigma. Why and how: docs/methods_derivations.md, "Split-half drift check".
 """
 
 from __future__ import annotations

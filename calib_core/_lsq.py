@@ -2,9 +2,9 @@
 
 Directions the data do not determine are regularised by the prior (1-sigma ``prior_sigma``,
 a physical bound on the bias magnitude); they come out with a posterior sigma near the prior and
-are therefore reported invalid by the sigma threshold. This is the observability test
-``method.md`` asks for: a threshold with a physical meaning (the sigma it implies) instead of a
-machine-epsilon rank test, which attitude jitter would always pass.
+are therefore reported invalid by the sigma threshold. This is the observability test of the
+method (docs/methods.md): a threshold with a physical meaning (the sigma it implies) instead of
+a machine-epsilon rank test, which attitude jitter would always pass.
 """
 
 from __future__ import annotations

@@ -1,37 +1,15 @@
 """The ``attitude_ls`` estimator: bias (and scale) by linear least squares with known attitude.
 
-Model, magnetometer frame, nT (method.md §3)::
+Model, magnetometer frame, nT::
 
     B_mag(t) = (I + D) mount^T A(t) (B_ref(t) + q d(t)) + b + eps(t)
 
 with A(t) the ECI-to-body rotation from the pass's quaternions, B_ref the IGRF-14 field at the
 ephemeris (ECI), ``mount`` the magnetometer-to-body rotation, b the bias, D the symmetric
-scale/non-orthogonality matrix (``full: true``; else D = 0) and ``q d`` the uniform
-ring-current field along the geomagnetic dipole axis d (ECI unit vector, to the north
-geomagnetic pole; ``external_field: "ring_current"``, the default; else q = 0), one scalar q
-per estimate. Writing R = mount^T A B_ref and R_d = mount^T A d, the residual
-``B_mag - R = b + D R + q R_d (+ q D R_d)`` is linear in the unknowns, three equations per
-sample (the product term, < 1 nT, is iterated).
-
-Robustness: iteratively reweighted least squares with hard rejection. Each axis's residuals
-are standardised by the variance model below; a block whose standardised residual on any axis
-exceeds ``clip_sigma`` robust sigmas (1.4826 x the median absolute deviation) gets weight 0,
-and the fit is repeated until the rejected set no longer changes. Rejected samples are counted
-in ``samples_rejected`` (``diagnostics.samples_clipped``).
-
-Errors and weights: per axis i the variance of a block mean of n_k samples is
-``s_i^2 + sigma_w,i^2 / n_k`` with sigma_w the white noise measured from the data and s_i the
-correlated error (external field, model and attitude error) fitted from the post-fit residuals.
-The covariance is built on the Fisher information with the variance from the residuals; their
-time correlation is measured by batch means over orbit-long blocks (a sandwich estimator, see
-:mod:`calib_core._decimate`), and ``model_error_nT`` is added in quadrature. An axis whose sigma
-exceeds ``max_sigma_nT`` is invalid. A bias-only fit is checked against the same fit with D and a
-small rotation omega (a misaligned mounting: B_m = (I + D) R + omega x R + b): if either is
-significant, the bias change is added to the bias-only sigma.
-
-The estimate runs on block means at <= ``max_rate_Hz`` (default 0.2 Hz) inside single-mode
-gap-free stretches: the model is linear in the averaged quantities, so averaging changes it not
-at all (see :mod:`calib_core._decimate`).
+scale/non-orthogonality matrix (``full: true``) and q the ring-current field along the dipole
+axis d (``external_field``). Solved by iteratively reweighted least squares on block means
+(:mod:`calib_core._blocks`) with the batch-means covariance (:mod:`calib_core._covariance`).
+Robustness, weights and the model check: docs/methods_derivations.md, "attitude_ls".
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ Everything is computed once per estimation, vectorised over all samples, and cac
 - ephemeris from the pass's own x..vz columns when present, else SGP4 from the TLE nearest in
   epoch to each sample;
 - attitude (rows = body axes in ECI, ``v_body = rows @ v_eci``) from the measured quaternions
-  when present, else the nominal attitude of each sample's mode (EP: LVLH; SP: method.md §3);
+  when present, else the nominal attitude of each sample's mode (EP: LVLH; SP: docs/methods.md);
 - the IGRF-14 field in ECI, evaluated on a decimated grid (<= 10 s spacing) and interpolated
   with a cubic spline per contiguous stretch: the field seen from LEO varies on the scale of
   minutes, so at 10 s spacing the interpolation error is below 0.01 nT while a day of 10 Hz data
@@ -41,7 +41,7 @@ BoolArray = NDArray[np.bool_]
 IGRF_GRID_STEP_S = 10.0
 #: the noise estimate uses at most this many blocks of this many consecutive samples
 _NOISE_BLOCKS, _NOISE_BLOCK = 8, 8192
-#: modes with a nominal attitude (method.md §3)
+#: modes with a nominal attitude (docs/methods.md)
 NOMINAL_MODES = ("earth", "sun")
 
 

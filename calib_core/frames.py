@@ -1,6 +1,6 @@
 """Reference frames, rotations and attitude conventions.
 
-Conventions (see the README, "Units and frames"):
+Conventions (docs/methods.md, "Units, frames and conventions"):
 
 - ECI is TEME, the frame of SGP4 output (true equator, mean equinox of date).
 - ECEF is obtained from TEME by the Greenwich mean sidereal time rotation (IAU-82), polar motion
@@ -159,7 +159,7 @@ def lvlh_rows(r_km: ArrayLike, v_km_s: ArrayLike) -> FloatArray:
     """LVLH rows matrix (N, 3, 3) in ECI; also the nominal Earth-pointing body attitude.
 
     z = −r̂ (nadir), y = −unit(r × v) (minus the orbit normal), x = y × z (along-track: equal to
-    v̂ for a circular orbit, within the flight-path angle otherwise). method.md §3.
+    v̂ for a circular orbit, within the flight-path angle otherwise). docs/methods.md.
     """
     r = _vectors(r_km, "r_km")
     v = _vectors(v_km_s, "v_km_s")
@@ -173,7 +173,7 @@ def sun_pointing_rows(r_km: ArrayLike, v_km_s: ArrayLike, sun_unit: ArrayLike) -
     """Nominal Sun-pointing rows matrix (N, 3, 3) in ECI (SP attitude and SP frame).
 
     z = −ŝ (solar-array normal −z towards the Sun), x = unit(n̂ × z) with n̂ = unit(r × v),
-    y = z × x. method.md §3. Where the Sun lies along the orbit normal (|n̂ × z| < 1e-9, x
+    y = z × x. docs/methods.md. Where the Sun lies along the orbit normal (|n̂ × z| < 1e-9, x
     undefined) x falls back to unit(Z_eci × z), then to unit(X_eci × z); z is always −ŝ.
     """
     r = _vectors(r_km, "r_km")

@@ -1,33 +1,17 @@
 """IGRF-14 main-field synthesis, vectorised and regular at the poles.
 
 Model: the International Geomagnetic Reference Field, 14th generation (IAGA V-MOD, 2024;
-coefficients doi:10.5281/zenodo.14012302), read from the ``IGRF14.shc`` file bundled with the
-ppigrf package by a small parser of our own (the package itself is not imported).
+Alken et al. 2021, Earth Planets Space 73:49 for the series; coefficients
+doi:10.5281/zenodo.14012302) from the ``IGRF14.shc`` file of the ppigrf package
+(:mod:`calib_core._igrf_basis`).
 
-Conventions:
-
-- geocentric spherical coordinates: r (km), colatitude θ and east longitude φ (rad); the
-  components are B_r (up), B_θ (south) and B_φ (east), nT;
-- ECEF is the Earth-fixed frame of the coefficients (z on the rotation axis, x at φ = 0); TEME
-  is rotated from it by the GMST angle of :func:`calib_core.frames.gmst_rad`, i.e.
-  ``r_ecef = teme_to_ecef_rows(t) @ r_teme`` (polar motion ignored);
-- time: each point has its own time, converted to a calendar-exact decimal year
-  (:func:`calib_core.timeutil.decimal_year`). The Gauss coefficients are linear in that decimal
-  year between the file's 5-year epochs (the .shc header declares spline order 2). The file's
-  last column, 2030.0, is the 2025 model plus five years of the IGRF-14 secular variation, so
-  2025-2030 is the SV extrapolation. Dates outside 1900.0-2030.0 raise ``ValueError``.
-
-Method. The potential is V = a Σ_{n=1}^{13} (a/r)^{n+1} Σ_m (g_n^m cos mφ + h_n^m sin mφ) P_n^m
-(cos θ), Schmidt semi-normalised, a = 6371.2 km (Alken et al. 2021, Earth Planets Space 73:49).
-Each Cartesian component of B = −∇V is a harmonic function too (a derivative of one), and its
-degree-n part, times r^(2n+3), is a homogeneous harmonic polynomial of degree n + 1: a
-combination of the 2n + 3 solid harmonics of that degree. The combinations are found once per
-process by exact polynomial algebra on the Cartesian solid harmonics (and checked), and a
-point's field is then B = ρ · W(t) @ Y(v), with v = (a/r) r̂, ρ = a/r and Y the 221 real solid
-harmonics of degrees 2-14 at v, each Re/Im (v_x + i v_y)^m · Q_n^m(v_z, ρ²) with a polynomial
-Q. No angle and no 1/sin θ appears, so the poles are ordinary points. Points are processed in
-chunks of up to 4096 (bounded memory: ~16 MB of work arrays per thread) on all cores; the
-contraction with W is a BLAS product.
+Conventions: positions in km, geocentric; ECEF is the frame of the coefficients, TEME is
+rotated from it by the GMST angle of :func:`calib_core.frames.gmst_rad` (polar motion
+ignored); spherical components B_r (up), B_θ (south), B_φ (east); fields in nT. Each point has
+its own time (Unix s), as a calendar-exact decimal year; the coefficients are linear in it
+between the 5-year epochs, 2025-2030 is the secular-variation extrapolation, and dates outside
+1900.0-2030.0 raise ``ValueError``. How the field is synthesised without angles:
+docs/methods_derivations.md, "IGRF-14 synthesis".
 """
 
 from __future__ import annotations

@@ -1,33 +1,12 @@
-"""The ``orbit_geometry`` estimator (KR 10-0666160; method.md §3).
+"""The ``orbit_geometry`` estimator: model-free bias from orbit geometry (KR 10-0666160).
 
-Model-free bias estimation from orbit geometry:
-
-1. each sample of an Earth-pointing (EP) or Sun-pointing (SP) stretch is rotated from the body
-   frame into its mode's transformation frame T(t) (EP: LVLH, x along-track, y = -orbit normal,
-   z nadir; SP: z = -Sun, x = unit(n x z), y = z x x), using the measured attitude when the pass
-   has quaternions, else the nominal attitude (for which T = I);
-2. windows are whole orbits (the in-plane orbit angle advances by exactly 2 pi) inside
-   contiguous single-mode stretches; magnetorquer-flagged samples are excluded, a gap longer
-   than ``max_gap_s`` splits a stretch, a stretch shorter than one orbit gives no window;
-3. per window w: A_w = <D T>, y_w = <D T B>, mu_w = <D T B_ref> (``reference_mean: igrf``) or 0,
-   with <.> the time average over the window (trapezoid rule with the window ends interpolated
-   at the exact orbit phase; EP averages are weighted by speed, so that the along-track average
-   is the line integral of B, which is zero for a curl-free field over a closed loop);
-4. every selected row k gives A_w[k] . b(t_w) = y_w[k] - mu_w[k], b(t) a polynomial of degree
-   ``poly_degree`` in time; b is the weighted least-squares solution (weights from the scatter
-   of each row's windows, a weak prior bounds directions the data do not determine);
-5. the geometric residual is the same estimator applied to the IGRF-14 field alone along the
-   same samples: with ``reference_mean: zero`` a row whose own residual (aggregated over its
-   windows as the estimate is) exceeds ``max_geometric_residual_nT`` is dropped before the
-   solve, and every axis's sigma includes the geometric residual of the rows that determine it.
-6. errors proportional to the field (scale, non-orthogonality, misalignment) do not average
-   out and do not scatter between windows: a full 3x3 D_hat fitted to B_m - B_IGRF on a
-   subset of the window samples, put through the same solve, gives the bias shift they cause,
-   which every axis's sigma includes (:func:`_field_proportional`).
-
-An axis is valid only if its sigma is at most ``max_sigma_nT`` and its geometric residual at
-most ``max_geometric_residual_nT``. Invalid axes carry, for information, the value of the solve
-over all selected rows (nothing dropped); they are never applied.
+Each Earth-pointing (LVLH) or Sun-pointing sample is rotated into its mode's transformation
+frame; over whole-orbit windows (:mod:`calib_core._orbit_windows`) the field averages to the
+reference mean (zero, or IGRF-14 with ``reference_mean: igrf``), so each selected component
+gives a row A_w[k] . b(t_w) = y_w[k] - mu_w[k], b(t) a polynomial of ``poly_degree``, solved by
+weighted least squares with a weak prior. Magnetometer frame, nT; times Unix s. The steps, the
+geometric residual and the field-proportional error: docs/methods_derivations.md,
+"orbit_geometry"; the method: docs/methods.md.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The estimate every estimator returns (interfaces.md, "Result fields").
+"""The estimate every estimator returns (docs/methods.md, "Result fields and diagnostics").
 
 All vectors are in the **magnetometer** frame (the frame of the uploaded bx, by, bz), nT.
 The slowly varying bias is Delta(t) = sum_j coefficients_nT[axis][j] * (t - t0)**j with t in
@@ -76,7 +76,7 @@ class ModeBias:
 
 @dataclass
 class EstimateResult:
-    """One bias estimate, with the diagnostics interfaces.md requires."""
+    """One bias estimate, with the diagnostics docs/methods.md describes."""
 
     method: str
     bias_nT: NDArray[np.float64]
@@ -132,7 +132,7 @@ class EstimateResult:
         return np.where(valid & np.isfinite(d), d, 0.0)
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict with every result field of interfaces.md (plus a few extras)."""
+        """JSON-ready dict with every result field of docs/methods.md (plus a few extras)."""
         return {
             "method": self.method,
             "bias_nT": _floats(self.bias_nT),

@@ -1,26 +1,12 @@
 """Analytic solar ephemeris in TEME (the frame of SGP4 output).
 
-The apparent geocentric Sun, i.e. the direction sunlight arrives from (annual aberration
-included), as a Sun sensor or a Sun-pointed solar array sees it. Method: Meeus, *Astronomical
-Algorithms*, 2nd ed. (1998), ch. 25 ("higher accuracy") with ch. 22 and 32:
-
-- the Earth's heliocentric ecliptic coordinates L, B, R of date from VSOP87D (Bretagnon &
-  Francou 1988, A&A 202, 309) truncated as in Meeus App. III (the same table as Reda & Andreas
-  2004, NREL/TP-560-34302, Table A4.2; about 1" over several millennia);
-- conversion to the FK5 system (Meeus ch. 32: ΔL = −0.09033", ΔB = 0.03916"(cos λ′ − sin λ′));
-- nutation from the four largest terms of IAU 1980 (Meeus ch. 22, 0.5" in Δψ, 0.1" in Δε),
-  the IAU 1980 mean obliquity, and aberration −20.4898"/R (Meeus ch. 25).
-
-Against IAU 2006/2000A with the full aberration (pyerfa) the direction agrees to a few arcsec
-over 1990-2050 (tests/test_sun.py); the requirement is 0.01 deg (36").
-
-Frames: the series give the apparent position on the true equator and equinox of date (TOD);
-TEME has the true equator and the *mean* equinox, so ``r_teme = R3(Δψ cos ε̄) r_tod`` with the
-equation of the equinoxes Δψ cos ε̄ (Vallado et al. 2006, AIAA 2006-6753).
-
-Times are Unix seconds UTC; TT = UTC + 69.184 s (37 leap seconds, valid from 2017-01-01; the
-error elsewhere in 1990-2050 is < 20 s, i.e. < 0.0003 deg of solar motion). Large requests are
-evaluated on a 600 s grid and interpolated (direction error < 1e-7 deg).
+The apparent geocentric Sun (annual aberration included), by Meeus, *Astronomical Algorithms*,
+2nd ed. (1998), ch. 25 ("higher accuracy") with ch. 22 and 32, from VSOP87D (Bretagnon &
+Francou 1988, A&A 202, 309) as truncated in Meeus App. III; converted from the true equinox of
+date to TEME's mean equinox by the equation of the equinoxes (Vallado et al. 2006, AIAA
+2006-6753). Times are Unix seconds UTC (TT = UTC + 69.184 s). Agrees with IAU 2006/2000A to a
+few arcsec over 1990-2050 (tests/test_sun.py). Details: docs/methods_derivations.md, "Solar
+ephemeris".
 """
 
 from __future__ import annotations

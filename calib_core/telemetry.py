@@ -1,6 +1,6 @@
 """In-memory telemetry container shared by the estimators, the simulator and the service.
 
-Conventions (see the README, "Units and frames"):
+Conventions (docs/methods.md, "Units, frames and conventions"):
 
 - ``time_unix``: float64 Unix seconds, UTC, strictly increasing.
 - ``b_nT``: (N, 3) field in the **magnetometer** frame, nT.

@@ -4,43 +4,13 @@ Alonso & Shuster (2002), "TWOSTEP: A fast robust algorithm for attitude-independ
 magnetometer-bias determination", J. Astronaut. Sci. 50(4), 433-451; and "Complete linear
 attitude-independent magnetometer calibration", ibid., 477-490 (for D).
 
-Model, magnetometer frame, nT: ``B_k = (I + D) O_k (H_k + q d_k) + b + eps_k`` with O_k the
-unknown attitude, H_k the IGRF-14 field at the ephemeris (ECI), b the bias, D the symmetric
-scale/non-orthogonality matrix (``full: true``; else D = 0) and ``q d_k`` the uniform
-ring-current field along the geomagnetic dipole axis d_k (ECI unit vector, to the north
-geomagnetic pole; ``external_field: "ring_current"``, the default; else q = 0), one scalar q
-per estimate. The attitude drops out of ``|(I + D)^-1 (B_k - b)|^2 = |H_k + q d_k|^2
-= |H_k|^2 + 2 q H_k.d_k + q^2``.
-
-1. *Centred linear step*, in Alonso & Shuster's linear parameters ``I + E = (I + D)^-2`` and
-   ``c = (I + E) b``: ``z_k = |B_k|^2 - |H_k|^2 = 2 B_k.c - B_k^T E B_k - c^T (I + E)^-1 c``
-   (plus the noise term, subtracted) ``+ 2 q H_k.d_k + q^2``. The constant terms are removed
-   exactly by subtracting weighted means per bias group ("centring"); what remains is linear in
-   c, E and q. Then
-   ``I + D = (I + E)^-1/2`` (symmetric square root) and ``b = (I + E)^-1 c``.
-2. *Gauss-Newton* on the full nonlinear model in (b, D, q), started from step 1, with a weak
-   prior (``bias_prior_nT``; 0.1 on each term of D; 100 nT on q) that bounds undetermined
-   directions. With D, q is nearly degenerate with its isotropic part (for a centred dipole at
-   constant radius, H.d is a linear function of |H|^2), which the covariance shows as a wider
-   sigma of q and of trace(D).
-
-Robustness: blocks whose standardised magnitude residual is more than ``clip_sigma`` robust
-sigmas (1.4826 x the median absolute deviation) from the median get weight 0, re-decided at
-every Gauss-Newton iteration; they are counted in ``samples_rejected``.
-
-Errors and weights: ``z_k`` has variance ``4 |H_k|^2 (s_c^2 + sigma_w^2 / n_k)`` for a block
-mean of n_k samples with white noise sigma_w (measured from the data) and a correlated error
-s_c (external field, model error) fitted from the post-fit residuals. The covariance is built
-on the Fisher information at the solution with the variance taken from the residuals; their
-time correlation is measured by batch means over orbit-long blocks (a sandwich estimator, see
-:mod:`calib_core._decimate`), and the reference-field error ``model_error_nT`` is added in
-quadrature. An axis whose sigma exceeds ``max_sigma_nT`` is invalid: a badly conditioned
-information matrix shows up as a large sigma (near the prior for a direction the data do not
-determine), never as a machine-epsilon rank test. A bias-only fit is checked against the same
-fit with D: if D is significant, the bias change is added to the bias-only sigma.
-
-The estimate runs on block means at <= ``max_rate_Hz`` (default 0.2 Hz) inside single-mode
-gap-free stretches; see :mod:`calib_core._decimate` for the effect on the noise.
+Model, magnetometer frame, nT: ``|(I + D)^-1 (B_k - b)|^2 = |H_k + q d_k|^2`` with H_k the
+IGRF-14 field at the ephemeris (ECI), b the bias, D the symmetric scale/non-orthogonality
+matrix (``full: true``) and q the ring-current field along the dipole axis d_k
+(``external_field``). A centred linear step starts a Gauss-Newton fit with a weak prior, on
+block means (:mod:`calib_core._blocks`), with the batch-means covariance
+(:mod:`calib_core._covariance`). Derivation, weights and validity: docs/methods_derivations.md,
+"twostep".
 """
 
 from __future__ import annotations
