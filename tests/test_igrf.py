@@ -8,10 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from calib_core import igrf
+from calib_core import igrf, igrf_ecef, igrf_spherical, igrf_teme, iso_to_unix
 from calib_core.frames import ecef_to_teme, teme_to_ecef
-from calib_core.igrf import igrf_ecef, igrf_spherical, igrf_teme
-from calib_core.timeutil import decimal_year, iso_to_unix
+from calib_core.timeutil import decimal_year
 
 # Two exact syntheses of the same coefficients at the same epoch differ by rounding only
 # (observed ~1e-10 nT); the requirement is 0.1 nT.
@@ -104,7 +103,7 @@ def test_coefficient_file_epochs_and_secular_variation() -> None:
     # The last column is 2025 + 5 SV. IGRF-14 SV 2025-2030 (nT/yr), published with the model:
     # g10 12.6, g11 10.0, h11 -21.5.
     g = model.gauss_nT
-    keys = igrf._GAUSS
+    keys = igrf.GAUSS
     for key, sv in (((1, 0, 0), 12.6), ((1, 1, 0), 10.0), ((1, 1, 1), -21.5)):
         j = keys.index(key)
         assert (g[-1, j] - g[-2, j]) / 5.0 == pytest.approx(sv, abs=1e-9)
