@@ -23,6 +23,7 @@ markdown_extensions:
 nav:
   - Overview: index.md
   - Methods: methods.md
+  - Method derivations: methods_derivations.md
   - Telemetry format: telemetry.md
   - HTTP reference: http.md
   - Command line: cli.md
