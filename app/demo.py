@@ -32,13 +32,13 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from app import telemetry_io
+from app.db import queue
 from app.db.models import Spacecraft
 from app.db.session import write_session
-from app.jobs import queue
+from app.errors import DuplicateNameError
 from app.services import estimates as est_svc
 from app.services import passes as pass_svc
 from app.services import spacecraft as sc_svc
-from app.services.errors import DuplicateNameError
 from app.settings import Settings
 
 _log = logging.getLogger("magbias.demo")

@@ -36,11 +36,11 @@ from sqlalchemy.engine import make_url
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from app.db import queue  # noqa: E402
 from app.db.jobs_models import Job  # noqa: E402
 from app.db.migrate import upgrade_head  # noqa: E402
 from app.db.models import Spacecraft, TleRecord  # noqa: E402
 from app.db.session import make_engine, make_sessionmaker  # noqa: E402
-from app.jobs import queue  # noqa: E402
 from app.services import corrected as corr  # noqa: E402
 from app.services import passes as pass_svc  # noqa: E402
 from app.services.estimates import estimation_params, store_estimates  # noqa: E402

@@ -7,10 +7,9 @@ from typing import Any
 
 from alembic import context
 
-import app.db.models  # noqa: F401  (registers every table on Base.metadata)
-from app.db.base import Base
-from app.db.models import UtcDateTime
+from app.db import Base  # the package registers every table on Base.metadata
 from app.db.session import WRITER, make_engine
+from app.db.types import UtcDateTime
 
 config = context.config
 target_metadata = Base.metadata

@@ -15,8 +15,8 @@ from fastapi.testclient import TestClient
 from starlette.requests import Request
 
 from app.api.routes.passes import _read_body
+from app.errors import PayloadTooLargeError
 from app.main import create_app
-from app.services.errors import PayloadTooLargeError
 from app.settings import Settings
 from calib_core.timeutil import unix_to_iso
 from tests.conftest import problem_of, table_counts

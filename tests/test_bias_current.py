@@ -131,7 +131,7 @@ def test_same_job_estimates_are_not_compared(
 ) -> None:
     sc = _sc(client, admin)
     with write_session(app.state.sessionmaker) as s:
-        from app.jobs import queue
+        from app.db import queue
 
         job = queue.enqueue(s, kind="estimation", spacecraft_id=sc, params={}, max_attempts=1)
         (a,) = store(s, sc, make_result(bias=(1000, -800, 600), **day(0)), job_id=job.id)

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
+from app.errors import NotFoundError
 from app.services import passes as svc
-from app.services.errors import NotFoundError
 from app.telemetry_io import parse_pass
 from calib_core.telemetry import Telemetry
 from tests.conftest import LiveServer, bearer

@@ -14,11 +14,11 @@ import pytest
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
+from app.db import queue
 from app.db.jobs_models import Job
 from app.db.models import Spacecraft
+from app.db.retry import RetryStrategy
 from app.db.session import make_engine, make_sessionmaker
-from app.jobs import queue
-from app.jobs.retry import RetryStrategy
 
 T0 = dt.datetime(2026, 3, 20, 12, 0, 0, tzinfo=dt.UTC)
 LEASE_S = 30.0

@@ -12,8 +12,8 @@ from typing import Any
 import pytest
 from sqlalchemy.orm import Session, sessionmaker
 
+from app.db import queue
 from app.db.session import make_engine, make_sessionmaker
-from app.jobs import queue
 from app.jobs.tasks import StoreFn, TaskContext
 from app.jobs.worker import Worker
 from app.settings import Settings

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from app.services.errors import InvalidInputError
+from app.errors import InvalidInputError
 from calib_core.timeutil import iso_to_unix
 
 

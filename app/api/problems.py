@@ -15,7 +15,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from app.services.errors import ServiceError
+from app.errors import ServiceError
 
 PROBLEM_MEDIA_TYPE = "application/problem+json"
 _log = logging.getLogger("magbias.api")

@@ -1,6 +1,6 @@
 """ORM models of the background jobs and the bias estimates they produce.
 
-``jobs`` is the work queue (app.jobs.queue): a job is claimed by one worker at a time through a
+``jobs`` is the work queue (app.db.queue): a job is claimed by one worker at a time through a
 lease (``worker_id``, ``lease_expires_at``, renewed by heartbeats); the partial indexes on
 ``status`` keep the claim query cheap however many finished jobs accumulate. A recalibration job
 of the scheduler carries its cron slot: the unique key (spacecraft_id, schedule_slot) makes
@@ -33,7 +33,7 @@ from sqlalchemy import (
 from sqlalchemy.orm import Mapped, mapped_column
 
 from .base import Base
-from .models import UtcDateTime, utcnow
+from .types import UtcDateTime, utcnow
 
 #: every state of a job; the API shows ``dead`` as ``failed`` (with ``dead: true``)
 JOB_STATES: tuple[str, ...] = ("queued", "running", "succeeded", "failed", "dead")

@@ -11,10 +11,10 @@ import logging
 import threading
 from collections.abc import Callable
 
+from app.db import queue
 from app.db.session import make_engine, make_sessionmaker
 from app.settings import Settings
 
-from . import queue
 from .scheduler import Scheduler
 from .worker import Worker
 

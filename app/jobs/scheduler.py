@@ -19,12 +19,12 @@ from croniter import croniter
 from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
-from app.db.models import Spacecraft, utcnow
+from app.db import queue
+from app.db.models import Spacecraft
 from app.db.session import write_session
+from app.db.types import utcnow
 from app.services.estimates import SECONDS_PER_DAY, estimation_params
 from app.settings import Settings
-
-from . import queue
 
 _log = logging.getLogger("magbias.scheduler")
 DEFAULT_SCHEDULE = "0 2 * * *"

@@ -1,5 +1,5 @@
 """Job kinds and what they do. A task computes outside any transaction and returns a ``store``
-function that the worker runs inside the job's fenced completion (app.jobs.queue.complete), so
+function that the worker runs inside the job's fenced completion (app.db.queue.complete), so
 that results are stored exactly once, by the worker that still owns the job.
 
 ``estimation``: load the passes in [from, to], the TLE history and the configuration snapshot
@@ -17,16 +17,15 @@ from typing import Any
 from pydantic import ValidationError
 from sqlalchemy.orm import Session, sessionmaker
 
+from app.db.queue import ClaimedJob
+from app.errors import InvalidInputError, NotFoundError
 from app.schemas.config import SpacecraftConfig
 from app.services import estimates as est_svc
 from app.services import passes as pass_svc
 from app.services import spacecraft as sc_svc
-from app.services.errors import InvalidInputError, NotFoundError
 from app.settings import Settings
 from calib_core.context import EstimationInputError
 from calib_core.timeutil import unix_to_iso
-
-from .queue import ClaimedJob
 
 _log = logging.getLogger("magbias.jobs")
 

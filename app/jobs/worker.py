@@ -28,10 +28,10 @@ import tenacity
 from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
+from app.db import queue
+from app.db.retry import RetryStrategy
 from app.settings import Settings
 
-from . import queue
-from .retry import RetryStrategy
 from .tasks import NON_RETRYABLE, TASKS, StoreFn, Task, TaskContext
 
 _log = logging.getLogger("magbias.jobs")

@@ -17,9 +17,9 @@ from pathlib import Path
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from app.db.models import ApiKey, utcnow
-
-from .errors import ForbiddenError, InvalidInputError, NotFoundError, UnauthorizedError
+from app.db.models import ApiKey
+from app.db.types import utcnow
+from app.errors import ForbiddenError, InvalidInputError, NotFoundError, UnauthorizedError
 
 KEY_PREFIX = "mbk_"
 ROLES: tuple[str, ...] = ("viewer", "operator", "admin")

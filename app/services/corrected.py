@@ -36,13 +36,13 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from app.db.jobs_models import Estimate
 from app.db.models import Pass
+from app.errors import InvalidInputError
 from calib_core.result import EstimateResult
 from calib_core.telemetry import Telemetry
 from calib_core.timeutil import unix_to_iso
 
 from . import passes as pass_svc
 from . import spacecraft as sc_svc
-from .errors import InvalidInputError
 
 AXES = ("x", "y", "z")
 #: samples per formatted chunk

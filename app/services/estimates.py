@@ -29,15 +29,16 @@ import numpy as np
 from sqlalchemy import Select, func, select
 from sqlalchemy.orm import Session
 
+from app.db import queue
 from app.db.jobs_models import Estimate, Job
-from app.db.models import Pass, Spacecraft, utcnow
+from app.db.models import Pass, Spacecraft
 from app.db.session import is_postgres
-from app.jobs import queue
+from app.db.types import utcnow
+from app.errors import InvalidInputError, NotFoundError
 from calib_core.result import EstimateResult
 from calib_core.timeutil import unix_to_iso
 
 from . import spacecraft as sc_svc
-from .errors import InvalidInputError, NotFoundError
 
 AXES = ("x", "y", "z")
 METHOD_CHOICES = ("orbit_geometry", "twostep", "attitude_ls", "all")

@@ -22,11 +22,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from app import telemetry_io as tio
 from app.db.models import Pass, PassData, Spacecraft
 from app.db.session import is_postgres, write_session
-from app.storage.codec import content_hash, decode_telemetry, encode_telemetry
-from calib_core.telemetry import Telemetry
-from calib_core.timeutil import unix_to_iso
-
-from .errors import (
+from app.errors import (
     InvalidInputError,
     NotFoundError,
     PassInvalidError,
@@ -34,6 +30,9 @@ from .errors import (
     PayloadTooLargeError,
     UnsupportedMediaTypeError,
 )
+from app.storage.codec import content_hash, decode_telemetry, encode_telemetry
+from calib_core.telemetry import Telemetry
+from calib_core.timeutil import unix_to_iso
 
 
 @dataclass(frozen=True)

@@ -11,11 +11,11 @@ from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from app.db.models import Spacecraft, TleRecord, utcnow
+from app.db.models import Spacecraft, TleRecord
+from app.db.types import utcnow
+from app.errors import DuplicateNameError, InvalidInputError, InvalidTleError, NotFoundError
 from app.schemas.config import SpacecraftConfig
 from calib_core.tle import Tle, TleError, parse_tle
-
-from .errors import DuplicateNameError, InvalidInputError, InvalidTleError, NotFoundError
 
 
 @dataclass

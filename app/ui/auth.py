@@ -19,8 +19,8 @@ from urllib.parse import parse_qs
 from fastapi import Request
 from starlette.responses import Response
 
+from app.errors import UnauthorizedError
 from app.services.auth import Principal, authenticate
-from app.services.errors import UnauthorizedError
 
 KEY_COOKIE = "magbias_ui_key"
 LOGIN_COOKIE = "magbias_ui_login"

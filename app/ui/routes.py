@@ -19,11 +19,11 @@ from fastapi.templating import Jinja2Templates
 from starlette.concurrency import run_in_threadpool
 
 from app import __version__
-from app.db.models import utcnow
 from app.db.session import write_session
+from app.db.types import utcnow
+from app.errors import ServiceError, UnauthorizedError
 from app.services import estimates as est_svc
 from app.services.auth import authenticate
-from app.services.errors import ServiceError, UnauthorizedError
 
 from . import views
 from .auth import (

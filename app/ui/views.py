@@ -17,12 +17,13 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from app.db.jobs_models import Estimate, Job
-from app.db.models import Pass, Spacecraft, TleRecord, utcnow
-from app.jobs.queue import API_STATUS, list_jobs
+from app.db.models import Pass, Spacecraft, TleRecord
+from app.db.queue import API_STATUS, list_jobs
+from app.db.types import utcnow
+from app.errors import NotFoundError
 from app.services import estimates as est_svc
 from app.services import passes as pass_svc
 from app.services import spacecraft as sc_svc
-from app.services.errors import NotFoundError
 from calib_core.timeutil import iso_to_unix, unix_to_iso
 
 from . import plots

@@ -16,7 +16,7 @@ from app import metrics
 from app.api.deps import SessionDep, Viewer
 from app.api.params import parse_time
 from app.api.problems import problem_responses
-from app.jobs.queue import counts_by_status
+from app.db.queue import counts_by_status
 from app.services import estimates as svc
 
 _log = logging.getLogger("magbias.api")

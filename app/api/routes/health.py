@@ -10,7 +10,7 @@ from app import metrics
 from app.api.deps import SessionDep, Viewer
 from app.api.problems import problem_responses
 from app.db.migrate import current_revision
-from app.services.errors import UnavailableError
+from app.errors import UnavailableError
 
 router = APIRouter(tags=["operations"])
 

@@ -15,8 +15,8 @@ from fastapi import APIRouter, Query, Response
 from app.api.deps import PageDep, SessionDep, Viewer
 from app.api.problems import problem_responses
 from app.db.jobs_models import Job
-from app.db.models import utcnow
-from app.jobs.queue import API_STATUS, get_job, list_jobs
+from app.db.queue import API_STATUS, get_job, list_jobs
+from app.db.types import utcnow
 
 router = APIRouter(prefix="/jobs", tags=["jobs"])
 

@@ -15,9 +15,9 @@ from app.api.deps import Operator, PageDep, SessionDep, SessionFactoryDep, Setti
 from app.api.params import parse_time
 from app.api.problems import problem_responses
 from app.api.schemas import PassOut
+from app.errors import InvalidInputError, PayloadTooLargeError
 from app.services import passes as svc
 from app.services import spacecraft as sc_svc
-from app.services.errors import InvalidInputError, PayloadTooLargeError
 
 router = APIRouter(prefix="/spacecraft/{spacecraft_id}/passes", tags=["passes"])
 _log = logging.getLogger("magbias.ingest")

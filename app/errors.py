@@ -1,4 +1,4 @@
-"""The one exception hierarchy of the service layer.
+"""The one exception hierarchy of the service; every layer may import it (it imports nothing).
 
 Every error carries the HTTP status, a stable problem ``slug`` (RFC 9457 ``type`` is
 ``urn:magbias:problem:<slug>``), a title and a detail; ``app.api.problems`` turns them into

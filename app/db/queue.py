@@ -1,4 +1,5 @@
-"""The job queue, in the service database (SQLite or PostgreSQL).
+"""The job queue, in the service database (SQLite or PostgreSQL): storage below the services,
+used by the services to enqueue and by ``app.jobs`` to claim and finish jobs.
 
 States: ``queued`` -> ``running`` -> ``succeeded`` | ``failed`` (input error, never retried) |
 ``dead`` (retryable errors until ``max_attempts``); a failed attempt that may be retried goes
@@ -33,9 +34,9 @@ from sqlalchemy.orm import Session, sessionmaker
 from sqlalchemy.sql.elements import ColumnClause
 
 from app.db.jobs_models import Job
-from app.db.models import utcnow
 from app.db.session import is_postgres, write_session
-from app.services.errors import InvalidInputError, NotFoundError
+from app.db.types import utcnow
+from app.errors import InvalidInputError, NotFoundError
 
 from .retry import Decision, RetryStrategy
 
