@@ -86,6 +86,7 @@ def install(app: FastAPI) -> None:
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_exception_handler(StarletteHTTPException, _http_error)
     app.add_exception_handler(Exception, _unexpected)
+    _document_validation_errors(app)
 
 
 def problem_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
@@ -117,3 +118,48 @@ def problem_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
             },
         }
     return out
+
+
+def _document_validation_errors(app: FastAPI) -> None:
+    """Document request-validation errors as they are answered: 422 problem+json.
+
+    FastAPI lists its default ``HTTPValidationError`` (application/json) for every operation
+    with parameters; the service answers those errors as problem+json."""
+    default = app.openapi
+    problem_422 = problem_responses(422)[422]
+    problem_422 = {
+        **problem_422,
+        "content": {
+            PROBLEM_MEDIA_TYPE: {
+                "example": {
+                    "type": "urn:magbias:problem:invalid-request",
+                    "title": "Invalid request",
+                    "status": 422,
+                    "detail": "path.spacecraft_id: Input should be a valid integer",
+                    "errors": [
+                        {
+                            "field": "path.spacecraft_id",
+                            "message": "Input should be a valid integer",
+                        }
+                    ],
+                }
+            }
+        },
+    }
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema:
+            return app.openapi_schema
+        schema = default()
+        for path in schema.get("paths", {}).values():
+            for op in path.values():
+                resp = op.get("responses", {}) if isinstance(op, dict) else {}
+                r422 = resp.get("422")
+                if r422 and "application/json" in r422.get("content", {}):
+                    ref = str(r422["content"]["application/json"].get("schema", {}))
+                    if "HTTPValidationError" in ref:
+                        resp["422"] = problem_422
+        app.openapi_schema = schema
+        return schema
+
+    app.openapi = openapi  # type: ignore[method-assign]

@@ -7,7 +7,10 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from app.db.jobs_models import Job
 from app.db.models import ApiKey, Pass, TleRecord
+from app.db.queue import API_STATUS
+from app.db.types import utcnow
 from app.services.spacecraft import SpacecraftView
 from calib_core.timeutil import unix_to_iso
 from calib_core.tle import parse_tle
@@ -295,3 +298,209 @@ class KeyCreated(KeyOut):
         }
     )
     key: str = Field(description="the key itself; shown once, only its hash is stored")
+
+
+JobStatus = Literal["queued", "running", "succeeded", "failed"]
+JobState = Literal["queued", "running", "succeeded", "failed", "dead"]
+EXAMPLE_JOB: dict[str, Any] = {
+    "job_id": 7,
+    "kind": "estimation",
+    "spacecraft_id": 1,
+    "status": "succeeded",
+    "state": "succeeded",
+    "dead": False,
+    "attempts": 1,
+    "max_attempts": 3,
+    "created_at": "2026-03-21T02:00:00.012Z",
+    "started_at": "2026-03-21T02:00:00.530Z",
+    "finished_at": "2026-03-21T02:00:04.102Z",
+    "duration_s": 3.572,
+    "progress": "done",
+    "trigger": "api",
+    "params": {"method": "orbit_geometry", "from": "2026-03-18T02:00:00.000Z"},
+    "result": {"method": "orbit_geometry", "bias_nT": [999.9, -803.3, 600.3], "estimate_id": 12},
+}
+EXAMPLE_DEAD_JOB: dict[str, Any] = {
+    "job_id": 8,
+    "status": "failed",
+    "state": "dead",
+    "dead": True,
+    "attempts": 3,
+    "max_attempts": 3,
+    "error": "ValueError: stored pass 4 is unreadable",
+}
+
+
+class JobOut(BaseModel):
+    """A job as the API shows it. ``duration_s``, ``next_attempt_at``, ``error`` and ``result``
+    are present only where they apply (the routes answer with ``exclude_unset``)."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [EXAMPLE_JOB, EXAMPLE_DEAD_JOB]})
+
+    job_id: int
+    kind: str
+    spacecraft_id: int | None
+    status: JobStatus = Field(description="the API state; a dead job is failed")
+    state: JobState = Field(description="the queue's own state")
+    dead: bool = Field(description="failed after its last retry")
+    attempts: int
+    max_attempts: int
+    created_at: str
+    started_at: str | None
+    finished_at: str | None
+    heartbeat_at: str | None
+    worker_id: str | None = Field(description="the worker running it (running jobs only)")
+    progress: str | None
+    trigger: str | None = Field(description="api or schedule")
+    schedule_slot: str | None = Field(description="the cron slot of a scheduled job")
+    params: dict[str, Any] = Field(description="the task's arguments, without the config")
+    config: dict[str, Any] | None = Field(description="the configuration snapshot it runs with")
+    duration_s: float | None = Field(None, description="of the current or last attempt")
+    next_attempt_at: str | None = Field(None, description="a queued job waiting for a retry")
+    error: str | None = Field(None, description="why it failed (or why the retry waits)")
+    result: dict[str, Any] | None = Field(None, description="of a succeeded job")
+
+    @staticmethod
+    def of(job: Job) -> JobOut:
+        params = job.params or {}
+        out: dict[str, Any] = {
+            "job_id": job.id,
+            "kind": job.kind,
+            "spacecraft_id": job.spacecraft_id,
+            "status": API_STATUS[job.status],
+            "state": job.status,
+            "dead": job.status == "dead",
+            "attempts": job.attempts,
+            "max_attempts": job.max_attempts,
+            "created_at": _iso(job.created_at),
+            "started_at": _iso(job.started_at),
+            "finished_at": _iso(job.finished_at),
+            "heartbeat_at": _iso(job.heartbeat_at),
+            "worker_id": job.worker_id if job.status == "running" else None,
+            "progress": job.progress,
+            "trigger": params.get("trigger"),
+            "schedule_slot": _iso(job.schedule_slot),
+            "params": {k: v for k, v in params.items() if k != "config"},
+            "config": params.get("config"),
+        }
+        if job.started_at is not None:
+            end = job.finished_at or (utcnow() if job.status == "running" else None)
+            out["duration_s"] = (
+                None if end is None else round((end - job.started_at).total_seconds(), 3)
+            )
+        if job.status == "queued" and job.attempts > 0:
+            out["next_attempt_at"] = _iso(job.scheduled_at)
+        if job.error is not None and job.status != "succeeded":
+            out["error"] = job.error
+        if job.status == "succeeded":
+            out["result"] = job.result
+        return JobOut(**out)
+
+
+Vector = list[float | None]
+ValidAxes = list[bool]
+EXAMPLE_EPOCH = "2026-03-21T00:00:00.000Z"
+EXAMPLE_AXIS_SOURCE: dict[str, Any] = {
+    "estimate_id": 12,
+    "epoch": EXAMPLE_EPOCH,
+    "method": "orbit_geometry",
+}
+
+
+class AxisSource(BaseModel):
+    """The estimate that determines one axis of the current bias."""
+
+    estimate_id: int
+    epoch: str
+    method: str
+
+
+class CurrentBias(BaseModel):
+    """The latest accepted estimate's result fields (interfaces.md "Result fields", and any
+    further field the estimator stores), with ``bias_nT``, ``sigma_nT`` and ``valid_axes``
+    composed per axis and ``axis_sources`` naming the estimate of each axis."""
+
+    model_config = ConfigDict(
+        extra="allow",
+        json_schema_extra={
+            "examples": [
+                {
+                    "estimate_id": 12,
+                    "job_id": 7,
+                    "method": "orbit_geometry",
+                    "bias_nT": [999.9, -803.3, 600.3],
+                    "sigma_nT": [0.2, 0.8, 0.3],
+                    "valid_axes": [True, True, True],
+                    "axis_sources": [EXAMPLE_AXIS_SOURCE] * 3,
+                    "epoch": EXAMPLE_EPOCH,
+                    "valid_from": "2026-03-20T00:00:00.000Z",
+                    "valid_to": EXAMPLE_EPOCH,
+                }
+            ]
+        },
+    )
+
+    method: str
+    bias_nT: Vector = Field(description="[3], magnetometer frame; null where not finite")
+    sigma_nT: Vector
+    valid_axes: ValidAxes
+    axis_sources: list[AxisSource | None] = Field(
+        description="per axis; null: no accepted estimate determines it (information only)"
+    )
+    geometric_residual_nT: Vector | None
+    per_mode: dict[str, Any] | None
+    epoch: str
+    valid_from: str
+    valid_to: str
+    poly: dict[str, Any] | None
+    samples_used: int
+    samples_rejected: int
+    windows: int
+    residual_rms_nT: float | None
+    config: dict[str, Any]
+    estimate_id: int
+    job_id: int | None
+    alert: bool
+    spacecraft_id: int
+
+
+class HistoryRow(BaseModel):
+    """One stored estimate of the bias history."""
+
+    model_config = ConfigDict(
+        json_schema_extra={
+            "examples": [
+                {
+                    "id": 12,
+                    "job_id": 7,
+                    "method": "orbit_geometry",
+                    "epoch": EXAMPLE_EPOCH,
+                    "valid_from": "2026-03-20T00:00:00.000Z",
+                    "valid_to": EXAMPLE_EPOCH,
+                    "epoch_unix": 1774051200.0,
+                    "bias_nT": [999.9, -803.3, 600.3],
+                    "sigma_nT": [0.2, 0.8, 0.3],
+                    "valid_axes": [True, True, True],
+                    "accepted": True,
+                    "alert": False,
+                    "alert_detail": None,
+                    "created_at": "2026-03-21T02:00:04.100Z",
+                }
+            ]
+        }
+    )
+
+    id: int
+    job_id: int | None
+    method: str
+    epoch: str
+    valid_from: str
+    valid_to: str
+    epoch_unix: float
+    bias_nT: Vector
+    sigma_nT: Vector
+    valid_axes: ValidAxes
+    accepted: bool = Field(description="at least one valid axis: it may become current")
+    alert: bool = Field(description="the bias changed by more than MAGBIAS_BIAS_ALERT_SIGMA")
+    alert_detail: dict[str, Any] | None = Field(description="what the alert compared")
+    created_at: str

@@ -1,0 +1,29 @@
+"""Every router of the HTTP API, collected: ``api_router`` is served under ``API_PREFIX``, and
+``root_router`` serves the operations endpoints (/healthz, /readyz, /metrics) at / as well."""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import APIRouter, FastAPI
+
+from app import metrics
+from app.api.routes import bias, corrected, estimations, health, jobs, keys, passes, spacecraft
+
+API_PREFIX = "/api/v1"
+
+
+@asynccontextmanager
+async def _database_metrics(app: FastAPI) -> AsyncIterator[None]:
+    """While the app runs, /metrics reads the job and alert figures from its database."""
+    with metrics.DATABASE.watch(app.state.sessionmaker):
+        yield
+
+
+api_router = APIRouter(lifespan=_database_metrics)
+for _module in (health, spacecraft, passes, keys, estimations, jobs, bias, corrected):
+    api_router.include_router(_module.router)
+
+root_router = APIRouter()
+root_router.include_router(health.router, include_in_schema=False)
