@@ -11,6 +11,11 @@ import sys
 from collections.abc import Sequence
 
 
+def say(msg: str) -> None:
+    """One line of the command's output (stdout, flushed at once)."""
+    print(msg, flush=True)
+
+
 def _build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="magbias",
@@ -91,6 +96,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             worker=not args.no_worker,
             scheduler=not args.no_scheduler,
             migrate=not args.no_migrate,
+            say=say,
         )
     if cmd == "worker":
         from app.jobs.worker import run_worker_process
@@ -99,7 +105,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if cmd == "scheduler":
         from app.jobs.scheduler import run_scheduler_process
 
-        return run_scheduler_process(once=args.once)
+        return run_scheduler_process(once=args.once, say=say)
     if cmd == "migrate":
         from app.db.migrate import upgrade_head
 
@@ -109,7 +115,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if cmd == "apikey":
         from app.services.auth import create_api_key_cli
 
-        return create_api_key_cli(name=args.name, role=args.role)
+        return create_api_key_cli(name=args.name, role=args.role, say=say)
     if cmd == "estimate":
         from app.offline import estimate_command
 

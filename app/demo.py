@@ -40,6 +40,7 @@ from app.services import estimates as est_svc
 from app.services import passes as pass_svc
 from app.services import spacecraft as sc_svc
 from app.settings import Settings
+from calib_core.constants import SECONDS_PER_DAY
 
 _log = logging.getLogger("magbias.demo")
 
@@ -53,7 +54,6 @@ DEMO_DRIFT_NT_PER_DAY = (25.0, -15.0, 10.0)
 DEMO_EP_HOURS = 6.0
 DEMO_SP_HOURS = 2.0
 DEMO_CONFIG: dict[str, Any] = {"estimation": {"method": "all", "lookback_days": 1}}
-SECONDS_PER_DAY = 86_400.0
 
 Say = Callable[[str], None]
 
@@ -204,9 +204,9 @@ def seed_demo_on_start(settings: Settings, say: Say | None = None) -> DemoSeed |
     service starts without the demo."""
     if not settings.demo:
         return None
-    from app.db.session import make_engine, make_sessionmaker
+    from app.db.session import engine_for, make_sessionmaker
 
-    engine = make_engine(settings.database_url)
+    engine = engine_for(settings)
     try:
         return seed_demo(make_sessionmaker(engine), settings, say=say)
     except Exception:

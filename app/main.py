@@ -15,7 +15,7 @@ from app.api import problems
 from app.api.middleware import RequestContextMiddleware
 from app.api.router import API_PREFIX, api_router, root_router
 from app.db.migrate import head_revision
-from app.db.session import make_engine, make_sessionmaker
+from app.db.session import engine_for, make_sessionmaker
 from app.settings import Settings, get_settings
 from app.ui import install as install_ui
 
@@ -53,7 +53,7 @@ def create_app(
 ) -> FastAPI:
     """The API. ``worker``/``scheduler``: run those roles inside the app's lifespan."""
     settings = settings or get_settings()
-    engine = make_engine(settings.database_url)
+    engine = engine_for(settings)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import sys
+from collections.abc import Callable
 
 from sqlalchemy.exc import SQLAlchemyError
 
@@ -16,11 +17,13 @@ def serve(
     worker: bool = True,
     scheduler: bool = True,
     migrate: bool = True,
+    say: Callable[[str], None] = logging.getLogger("magbias").info,
 ) -> int:
+    """Run the service; ``say`` shows the operator the bootstrap admin key and the address."""
     import uvicorn
 
     from app.db.migrate import upgrade_head
-    from app.db.session import make_engine, make_sessionmaker, write_session
+    from app.db.session import engine_for, make_sessionmaker, write_session
     from app.logging_setup import configure_logging
     from app.main import create_app
     from app.services.auth import BOOTSTRAP_KEY_FILE, ensure_bootstrap_admin
@@ -32,7 +35,7 @@ def serve(
     port = port or settings.port
     if migrate:
         upgrade_head(settings.database_url)
-    engine = make_engine(settings.database_url)
+    engine = engine_for(settings)
     key = None
     try:
         with write_session(make_sessionmaker(engine)) as session:
@@ -42,19 +45,15 @@ def serve(
     finally:
         engine.dispose()
     if key is not None:
-        print(
+        say(
             f"No admin API key existed: created 'bootstrap-admin' (also written to "
-            f"./{BOOTSTRAP_KEY_FILE}, mode 0600). It is shown only once:",
-            flush=True,
+            f"./{BOOTSTRAP_KEY_FILE}, mode 0600). It is shown only once:"
         )
-        print(f"MAGBIAS ADMIN KEY: {key}", flush=True)
+        say(f"MAGBIAS ADMIN KEY: {key}")
     from app.demo import seed_demo_on_start
 
-    seed_demo_on_start(settings, say=lambda msg: print(msg, flush=True))
-    print(
-        f"magbias listening on http://{host}:{port} (dashboard at /ui, API docs at /docs)",
-        flush=True,
-    )
+    seed_demo_on_start(settings, say=say)
+    say(f"magbias listening on http://{host}:{port} (dashboard at /ui, API docs at /docs)")
     app = create_app(settings, worker=worker, scheduler=scheduler)
     warm_up()  # ~0.2 s now instead of on the first upload
     uvicorn.run(app, host=host, port=port, log_config=None, access_log=False)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from functools import lru_cache
 from typing import Literal
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -38,6 +38,12 @@ class Settings(BaseSettings):
     scheduler_poll_s: float = Field(30.0, gt=0)
     # alerts
     bias_alert_sigma: float = Field(5.0, gt=0, description="flag a bias change above k sigma")
+    # checks for the test suite
+    sqlite_strict_writes: bool = Field(
+        False,
+        description="SQLite: fail a write after a read in a deferred transaction (app.db.session)"
+        " instead of letting it succeed while nothing else writes",
+    )
 
     @field_validator("database_url")
     @classmethod
@@ -47,6 +53,21 @@ class Settings(BaseSettings):
         if not (v.startswith("sqlite") or v.startswith("postgresql+")):
             raise ValueError("MAGBIAS_DATABASE_URL must be a sqlite:// or postgresql:// URL")
         return v
+
+    @model_validator(mode="after")
+    def _job_timing(self) -> Settings:
+        if not self.job_heartbeat_s < self.job_lease_s:
+            raise ValueError(
+                f"MAGBIAS_JOB_HEARTBEAT_S ({self.job_heartbeat_s:g}) must be less than "
+                f"MAGBIAS_JOB_LEASE_S ({self.job_lease_s:g}): the lease would expire between "
+                "heartbeats"
+            )
+        if self.job_retry_base_s > self.job_retry_max_s:
+            raise ValueError(
+                f"MAGBIAS_JOB_RETRY_BASE_S ({self.job_retry_base_s:g}) must not exceed "
+                f"MAGBIAS_JOB_RETRY_MAX_S ({self.job_retry_max_s:g}), the cap of the backoff"
+            )
+        return self
 
 
 @lru_cache

@@ -24,7 +24,6 @@ from fastapi.testclient import TestClient
 from sqlalchemy import text
 from sqlalchemy.engine import make_url
 
-from app.db import session as db_session
 from app.db.migrate import upgrade_head
 from app.db.session import make_engine
 from app.main import create_app
@@ -36,7 +35,6 @@ PG_URL = os.environ.get("MAGBIAS_TEST_POSTGRES_URL")
 # a write after a read in a deferred SQLite transaction fails loudly here (app.db.session),
 # in this process and in the servers and workers the tests start, instead of only under load
 os.environ["MAGBIAS_SQLITE_STRICT_WRITES"] = "1"
-db_session.STRICT_SQLITE_WRITES = True
 ROOT = Path(__file__).resolve().parent.parent
 
 

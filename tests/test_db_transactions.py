@@ -18,7 +18,6 @@ from fastapi.testclient import TestClient
 from sqlalchemy import Connection, Engine, event, insert, select, text, update
 from sqlalchemy.exc import OperationalError
 
-from app.db import session as db_session
 from app.db.migrate import upgrade_head
 from app.db.models import ApiKey, Spacecraft
 from app.db.session import DeferredWriteError, make_engine, make_sessionmaker, write_session
@@ -43,16 +42,17 @@ def _other_writer_commits(eng: Engine) -> None:
         other.commit()
 
 
-def test_stale_snapshot_write_fails_in_a_deferred_transaction(
-    engine: Engine, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_stale_snapshot_write_fails_in_a_deferred_transaction(tmp_path: Path) -> None:
     """The failure mode itself (guard off): read, another connection commits, write."""
-    monkeypatch.setattr(db_session, "STRICT_SQLITE_WRITES", False)
+    url = f"sqlite:///{tmp_path / 'tx.db'}"
+    upgrade_head(url)
+    engine = make_engine(url, strict_writes=False)
     with engine.connect() as conn:
         conn.execute(select(ApiKey.id)).all()  # the snapshot is taken here
         _other_writer_commits(engine)
         with pytest.raises(OperationalError, match="database is locked"):
             conn.execute(insert(ApiKey).values(name="a", role="viewer", prefix="q", key_sha256="g"))
+    engine.dispose()
 
 
 def test_write_session_holds_the_lock_from_the_first_read(engine: Engine) -> None:
@@ -77,7 +77,7 @@ def test_write_session_holds_the_lock_from_the_first_read(engine: Engine) -> Non
 
 
 def test_guard_rejects_a_read_then_write_in_a_deferred_transaction(engine: Engine) -> None:
-    assert db_session.STRICT_SQLITE_WRITES  # set by tests/conftest.py for the whole suite
+    assert Settings().sqlite_strict_writes  # set by tests/conftest.py for the whole suite
     factory = make_sessionmaker(engine)
     with factory() as s:
         s.execute(select(ApiKey.id)).all()

@@ -179,7 +179,7 @@ def test_job_of_a_dead_worker_is_run_by_another(
 def test_dead_worker_on_the_last_attempt_makes_the_job_dead(
     factory: sessionmaker[Session], db_url: str
 ) -> None:
-    settings = fast_settings(db_url, job_lease_s=0.2)
+    settings = fast_settings(db_url, job_lease_s=0.2, job_heartbeat_s=0.1)
     jid = enqueue(factory, max_attempts=1)
     assert queue.claim(factory, "crashed-worker", lease_s=0.2) is not None
     time.sleep(0.25)

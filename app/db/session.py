@@ -10,14 +10,14 @@ Every transaction that writes must start as a writer: in WAL mode a deferred tra
 has read and then writes fails at once with "database is locked" when another connection has
 committed meanwhile (its snapshot is stale; the busy timeout does not apply). HTTP requests get
 a writer session for every method but GET/HEAD/OPTIONS (``app.api.deps``); other writers use
-:func:`write_session`. With :data:`STRICT_SQLITE_WRITES` set (the test suite sets it) a write
-after a read in a deferred transaction raises :class:`DeferredWriteError` instead of succeeding
-only while nothing else writes.
+:func:`write_session`. On an engine made with ``strict_writes`` (the setting
+``MAGBIAS_SQLITE_STRICT_WRITES``, which the test suite sets) a write after a read in a deferred
+transaction raises :class:`DeferredWriteError` instead of succeeding only while nothing else
+writes.
 """
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
@@ -26,28 +26,32 @@ from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
+from app.settings import Settings
+
 SQLITE_BUSY_TIMEOUT_MS = 30_000
 _IMMEDIATE = "magbias_sqlite_immediate"
 _TX = "magbias_sqlite_tx"  # connection.info key: "immediate", "deferred" or "deferred-read"
 _WRITES = ("INSERT", "UPDATE", "DELETE", "REPLACE")
-
-#: raise DeferredWriteError on a write after a read in a deferred SQLite transaction (the test
-#: suite sets ``MAGBIAS_SQLITE_STRICT_WRITES=1``, also for the servers and workers it starts)
-STRICT_SQLITE_WRITES = os.environ.get("MAGBIAS_SQLITE_STRICT_WRITES") == "1"
 
 
 class DeferredWriteError(RuntimeError):
     """A write after a read in a transaction that did not start with ``BEGIN IMMEDIATE``."""
 
 
-def make_engine(url: str, **kwargs: Any) -> Engine:
-    """An engine for ``url`` (``sqlite:///path`` or ``postgresql+psycopg://...``)."""
+def make_engine(url: str, *, strict_writes: bool | None = None, **kwargs: Any) -> Engine:
+    """An engine for ``url`` (``sqlite:///path`` or ``postgresql+psycopg://...``).
+
+    ``strict_writes`` (SQLite): raise :class:`DeferredWriteError` on a write after a read in a
+    deferred transaction; None: the ``MAGBIAS_SQLITE_STRICT_WRITES`` setting of the environment.
+    """
     u = make_url(url)
     if u.get_backend_name() == "sqlite":
+        if strict_writes is None:
+            strict_writes = Settings().sqlite_strict_writes
         connect_args = {"timeout": SQLITE_BUSY_TIMEOUT_MS / 1000.0, "check_same_thread": False}
         connect_args.update(kwargs.pop("connect_args", {}))
         engine = create_engine(u, connect_args=connect_args, **kwargs)
-        _configure_sqlite(engine)
+        _configure_sqlite(engine, strict_writes=strict_writes)
         return engine
     kwargs.setdefault("pool_pre_ping", True)
     connect_args = {"connect_timeout": 5}
@@ -55,7 +59,12 @@ def make_engine(url: str, **kwargs: Any) -> Engine:
     return create_engine(u, connect_args=connect_args, **kwargs)
 
 
-def _configure_sqlite(engine: Engine) -> None:
+def engine_for(settings: Settings) -> Engine:
+    """The engine of ``MAGBIAS_DATABASE_URL``, with the settings' SQLite write guard."""
+    return make_engine(settings.database_url, strict_writes=settings.sqlite_strict_writes)
+
+
+def _configure_sqlite(engine: Engine, *, strict_writes: bool) -> None:
     @event.listens_for(engine, "connect")
     def _on_connect(dbapi_conn: Any, _record: Any) -> None:
         dbapi_conn.isolation_level = None  # autocommit in the driver; BEGIN emitted below
@@ -83,7 +92,7 @@ def _configure_sqlite(engine: Engine) -> None:
         verb = statement.lstrip().split(None, 1)[0].upper() if statement.strip() else ""
         if verb in ("SELECT", "WITH"):
             conn.info[_TX] = "deferred-read"
-        elif verb in _WRITES and state == "deferred-read" and STRICT_SQLITE_WRITES:
+        elif verb in _WRITES and state == "deferred-read" and strict_writes:
             raise DeferredWriteError(
                 "a write after a read in a deferred SQLite transaction; open the session "
                 f"with write_session(): {statement[:80]!r}"

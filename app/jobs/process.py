@@ -27,13 +27,13 @@ _log = logging.getLogger("magbias.jobs")
 @contextmanager
 def role_process(build: Callable[[sessionmaker[Session], Settings], R]) -> Iterator[R]:
     """Set up the process, build the role, stop it on SIGTERM/SIGINT, dispose the engine."""
-    from app.db.session import make_engine, make_sessionmaker
+    from app.db.session import engine_for, make_sessionmaker
     from app.logging_setup import configure_logging
     from app.settings import get_settings
 
     settings = get_settings()
     configure_logging(settings.log_level, settings.log_json)
-    engine = make_engine(settings.database_url)
+    engine = engine_for(settings)
     role = build(make_sessionmaker(engine), settings)
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:

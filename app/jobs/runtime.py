@@ -12,7 +12,7 @@ import threading
 from collections.abc import Callable
 
 from app.db import queue
-from app.db.session import make_engine, make_sessionmaker
+from app.db.session import engine_for, make_sessionmaker
 from app.settings import Settings
 
 from .scheduler import Scheduler
@@ -25,7 +25,7 @@ def start_background(
     settings: Settings, *, worker: bool = True, scheduler: bool = True
 ) -> Callable[[], None]:
     """Start the in-process worker and/or scheduler threads; returns their stop function."""
-    engine = make_engine(settings.database_url)
+    engine = engine_for(settings)
     factory = make_sessionmaker(engine)
     threads: list[threading.Thread] = []
     # woken by every job this process enqueues (queue.ENQUEUED); other workers poll

@@ -14,6 +14,7 @@ from __future__ import annotations
 import datetime as dt
 import logging
 import threading
+from collections.abc import Callable
 
 from croniter import croniter
 from sqlalchemy import select
@@ -23,8 +24,9 @@ from app.db import queue
 from app.db.models import Spacecraft
 from app.db.session import write_session
 from app.db.types import utcnow
-from app.services.estimates import SECONDS_PER_DAY, estimation_params
+from app.services.estimates import estimation_params
 from app.settings import Settings
+from calib_core.constants import SECONDS_PER_DAY
 
 _log = logging.getLogger("magbias.scheduler")
 DEFAULT_SCHEDULE = "0 2 * * *"
@@ -125,14 +127,15 @@ class Scheduler:
         _log.info("scheduler stopped")
 
 
-def run_scheduler_process(once: bool = False) -> int:
-    """``magbias scheduler``: tick until SIGTERM/SIGINT (``once``: one tick)."""
+def run_scheduler_process(once: bool = False, say: Callable[[str], None] = _log.info) -> int:
+    """``magbias scheduler``: tick until SIGTERM/SIGINT (``once``: one tick, then ``say`` how
+    many jobs it enqueued)."""
     from .process import role_process
 
     with role_process(Scheduler) as sched:
         if once:
             new = sched.tick()
-            print(f"enqueued {len(new)} recalibration job(s)", flush=True)
+            say(f"enqueued {len(new)} recalibration job(s)")
         else:
             sched.run()
     return 0

@@ -11,6 +11,7 @@ import datetime as dt
 import hashlib
 import os
 import secrets
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -126,21 +127,22 @@ def ensure_bootstrap_admin(session: Session, key_file: Path | None = None) -> st
     return key
 
 
-def create_api_key_cli(name: str, role: str) -> int:
-    """``magbias apikey create``: migrate if needed, create the key, print it on the last line."""
+def create_api_key_cli(name: str, role: str, say: Callable[[str], None]) -> int:
+    """``magbias apikey create``: migrate if needed, create the key, ``say`` it on the last
+    line."""
     from app.db.migrate import upgrade_head
-    from app.db.session import make_engine, make_sessionmaker, write_session
+    from app.db.session import engine_for, make_sessionmaker, write_session
     from app.settings import get_settings
 
     settings = get_settings()
     upgrade_head(settings.database_url)
-    engine = make_engine(settings.database_url)
+    engine = engine_for(settings)
     try:
         with write_session(make_sessionmaker(engine)) as session:
             rec, key = create_key(session, name=name, role=role)
             created = rec.created_at.astimezone(dt.UTC).isoformat(timespec="seconds")
-            print(f"created {rec.role} key {rec.name!r} (id {rec.id}, {created}); keep it secret:")
-            print(key)
+            say(f"created {rec.role} key {rec.name!r} (id {rec.id}, {created}); keep it secret:")
+            say(key)
     finally:
         engine.dispose()
     return 0

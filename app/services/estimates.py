@@ -35,6 +35,7 @@ from app.db.models import Pass, Spacecraft
 from app.db.session import is_postgres
 from app.db.types import utcnow
 from app.errors import InvalidInputError, NotFoundError
+from calib_core.constants import SECONDS_PER_DAY
 from calib_core.result import EstimateResult
 from calib_core.timeutil import unix_to_iso
 
@@ -42,7 +43,6 @@ from . import spacecraft as sc_svc
 
 AXES = ("x", "y", "z")
 METHOD_CHOICES = ("orbit_geometry", "twostep", "attitude_ls", "all")
-SECONDS_PER_DAY = 86_400.0
 
 
 # --------------------------------------------------------------------------------------------

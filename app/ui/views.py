@@ -24,11 +24,11 @@ from app.errors import NotFoundError
 from app.services import estimates as est_svc
 from app.services import passes as pass_svc
 from app.services import spacecraft as sc_svc
+from calib_core.constants import SECONDS_PER_DAY
 from calib_core.timeutil import iso_to_unix, unix_to_iso
 
 from . import plots
 
-SECONDS_PER_DAY = 86_400.0
 #: window lengths offered on the spacecraft page (days)
 WINDOW_DAYS = (7, 30, 90, 365)
 DEFAULT_WINDOW_DAYS = 30
