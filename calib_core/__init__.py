@@ -19,6 +19,7 @@ from .config import (
     TwostepConfig,
     mount_matrix,
 )
+from .constants import SECONDS_PER_DAY
 from .context import EstimationInputError
 from .ephemeris import make_tle, propagate, raan_for_ltan_deg, sun_synchronous_inclination_deg
 from .estimate import Comparison, applicable_methods, estimate, estimate_all
@@ -51,6 +52,7 @@ __all__ = [
     "OPTIONAL_SCALAR_COLUMNS",
     "QUATERNION_COLUMNS",
     "REQUIRED_COLUMNS",
+    "SECONDS_PER_DAY",
     "AttitudeLsConfig",
     "BiasPolynomial",
     "CompanionConfig",
