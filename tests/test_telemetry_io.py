@@ -19,7 +19,6 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from app import telemetry_io as tio
 from app.storage.codec import content_hash
 from app.telemetry_io import (
     PassTooLarge,
@@ -30,6 +29,8 @@ from app.telemetry_io import (
     parse_pass,
     write_pass_csv,
 )
+from app.telemetry_io import csv as tio_csv
+from app.telemetry_io.checks import Options
 from calib_core.telemetry import Telemetry
 from calib_core.timeutil import unix_to_iso
 
@@ -260,9 +261,9 @@ def test_fast_and_slow_csv_paths_agree() -> None:
     n = 2000
     tm = _random_telemetry(rng, n)
     body = write_pass_csv(tm)
-    opts = tio._Options(1e5, 1e-3, 10**7)
-    fast = tio._parse_csv_fast(body, tio._csv_header(body), opts)
-    slow = tio._parse_csv_slow(body, tio._csv_header(body), opts)
+    opts = Options(1e5, 1e-3, 10**7)
+    fast = tio_csv._parse_csv_fast(body, tio_csv._csv_header(body), opts)
+    slow = tio_csv._parse_csv_slow(body, tio_csv._csv_header(body), opts)
     assert fast.equals(slow)
     assert fast.equals(tm)
 
@@ -271,7 +272,7 @@ def test_valid_csv_takes_the_fast_path(monkeypatch: pytest.MonkeyPatch) -> None:
     def no_slow_path(*args: object) -> None:
         raise AssertionError("the slow path was used for a valid pass")
 
-    monkeypatch.setattr(tio, "_parse_csv_slow", no_slow_path)
+    monkeypatch.setattr(tio_csv, "_parse_csv_slow", no_slow_path)
     tm = _random_telemetry(np.random.default_rng(8), 300)
     assert parse_pass(write_pass_csv(tm), CSV).equals(tm)
     assert parse_pass(write_pass_csv(tm, time_format="unix"), CSV).equals(tm)

@@ -74,10 +74,12 @@ def prepare_pass(
     sensor_range_nT: float,
     quaternion_tolerance: float,
     max_samples: int,
+    max_decoded_bytes: int = 512 << 20,
 ) -> PreparedPass:
     """Parse and validate an upload body (telemetry.md) and encode it for storage.
 
-    Raises PassInvalidError (422, naming row/line/column), PayloadTooLargeError (413) or
+    Raises PassInvalidError (422, naming row/line/column), PayloadTooLargeError (413; also
+    when a compressed body decodes to more than ``max_decoded_bytes``) or
     UnsupportedMediaTypeError (415).
     """
     unsupported = getattr(tio, "UnsupportedContentType", None)
@@ -88,6 +90,7 @@ def prepare_pass(
             sensor_range_nT=sensor_range_nT,
             quaternion_tolerance=quaternion_tolerance,
             max_samples=max_samples,
+            max_decoded_bytes=max_decoded_bytes,
         )
     except tio.PassValidationError as exc:
         raise PassInvalidError(

@@ -141,6 +141,7 @@ async def upload_pass(
         sensor_range_nT=sensor_range_nT,
         quaternion_tolerance=settings.quaternion_norm_tolerance,
         max_samples=settings.max_pass_samples,
+        max_decoded_bytes=settings.max_upload_bytes,
     )
     t2 = time.perf_counter()
     size = len(body)

@@ -1,0 +1,103 @@
+"""Telemetry pass parsing, validation and export (the pass format of telemetry.md).
+
+Parsing: :func:`parse_pass` turns an uploaded body (CSV, columnar JSON, NPZ or Parquet) into a
+:class:`calib_core.telemetry.Telemetry`, or raises :class:`PassValidationError` naming the row,
+the CSV line and the column of the first problem (nothing is ever partially returned), or
+:class:`PassTooLarge` (HTTP 413), or :class:`UnsupportedContentType` (HTTP 415).
+
+Order of checks (the first failing one is reported):
+
+1. structure: header (CSV), duplicate / unknown / missing columns, all-or-none groups
+   (quaternion, ephemeris), column lengths (JSON, NPZ, Parquet), zero rows, row limit;
+2. cells, in row-major order: empty cells, unparseable numbers or times, a mix of ISO 8601 and
+   Unix-seconds times in one column;
+3. values, the smallest row over all rules: NaN/inf, ``mtq`` not 0/1, bad ``mode`` label
+   (empty, leading/trailing whitespace, longer than 64 characters), times outside 1900-2199,
+   |B| above the sensor range, times not strictly increasing, quaternion norm off 1 by more
+   than the tolerance (within it: normalised; a norm already 1 to 4 ulp is left as given).
+
+Times: ISO 8601 (``2026-03-20T00:00:00.000Z``; any number of fraction digits, ``Z``, ``±HH:MM``,
+``±HHMM`` or ``±HH`` offsets converted to UTC; no offset means UTC; ``T``, ``t`` or a space
+between date and time) are parsed exactly to integer nanoseconds (digits beyond the 9th round the
+nanosecond half up) and then converted to the nearest float64 Unix second, so equal instants give
+equal floats and an ISO time equals the Unix-seconds number with the same decimal digits. Unix
+seconds are parsed as float64 (nearest double). One format per column.
+
+Numbers: CSV cells are decimal text without surrounding spaces or tabs (a padded cell is
+answered 422 naming its row and column); JSON numbers; numeric arrays in NPZ and Parquet.
+
+Modules: :mod:`.csv`, :mod:`.json`, :mod:`.npz`, :mod:`.parquet` (one reader per format),
+:mod:`.columns` (the column converter the JSON, NPZ and Parquet readers share),
+:mod:`.checks` (structure and value rules), :mod:`.times` and :mod:`.cells` (cell parsing),
+:mod:`.export` (the writers), :mod:`.errors`.
+
+Memory per upload (``bench/upload_memory.py`` measures it): nothing is decompressed or built
+before the declared sizes pass the limits. ``max_samples`` bounds the rows, checked from the
+CSV row count, the JSON array's commas, the ``.npy`` headers and the Parquet footer;
+``max_decoded_bytes`` (the upload byte limit) bounds what an NPZ member or Parquet column
+decodes to (zip central directory, ``.npy`` header shape and dtype, Parquet page sizes with 8
+bytes a row for numeric columns; string dictionaries before they are expanded), so a
+compressed body is held to the bounds of an uncompressed one. Peak memory on top of the body,
+measured for a 10 Hz day: CSV about 1.5x the body, JSON about 4x, NPZ about 1.2x and Parquet
+about 2x its decoded size; the worst case is about 10x a JSON body made of one column of
+three-character numbers (each a Python float while that column is converted), and for the
+compressed formats about 3x ``max_decoded_bytes``.
+"""
+
+from __future__ import annotations
+
+from calib_core.telemetry import Telemetry
+
+from .checks import Options
+from .csv import parse_csv
+from .errors import PassTooLarge, PassValidationError, UnsupportedContentType
+from .export import iter_samples_csv, iter_samples_json, write_pass_csv
+from .json import parse_json
+from .npz import parse_npz
+from .parquet import parse_parquet
+
+__all__ = [
+    "PassTooLarge",
+    "PassValidationError",
+    "UnsupportedContentType",
+    "iter_samples_csv",
+    "iter_samples_json",
+    "parse_pass",
+    "write_pass_csv",
+]
+
+_CONTENT_TYPES: dict[str, str] = {
+    "text/csv": "csv",
+    "application/csv": "csv",
+    "application/json": "json",
+    "application/x-npz": "npz",
+    "application/vnd.apache.parquet": "parquet",
+    "application/x-parquet": "parquet",
+}
+_READERS = {"csv": parse_csv, "json": parse_json, "npz": parse_npz, "parquet": parse_parquet}
+
+
+def parse_pass(
+    body: bytes,
+    content_type: str,
+    *,
+    sensor_range_nT: float = 100_000.0,
+    quaternion_tolerance: float = 1e-3,
+    max_samples: int = 10_000_000,
+    max_decoded_bytes: int = 512 << 20,
+) -> Telemetry:
+    """Parse and validate one telemetry pass (telemetry.md; module docstring for the rules).
+
+    ``content_type``: ``text/csv`` / ``application/csv``, ``application/json`` (columnar),
+    ``application/x-npz``, ``application/vnd.apache.parquet`` / ``application/x-parquet``;
+    parameters such as ``charset`` are ignored. Returns times as float64 Unix seconds (UTC),
+    fields in nT (magnetometer frame), quaternions normalised. ``max_decoded_bytes`` bounds
+    what a compressed body (NPZ, Parquet) may decode to (413 above it).
+    """
+    kind = _CONTENT_TYPES.get(content_type.split(";", 1)[0].strip().lower())
+    if kind is None:
+        raise UnsupportedContentType(
+            f"unsupported content type {content_type!r}; use one of {', '.join(_CONTENT_TYPES)}"
+        )
+    opts = Options(sensor_range_nT, quaternion_tolerance, max_samples, max_decoded_bytes)
+    return _READERS[kind](bytes(body), opts)

@@ -1,0 +1,293 @@
+"""Pass checks shared by every format: structure (columns, lengths, row count) and values.
+
+Values (the module docstring of the package, step 3) are checked over whole columns at once;
+the smallest failing row over all rules is reported, ties going to the earlier rule.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+from numpy.typing import NDArray
+
+from calib_core.telemetry import (
+    ALL_COLUMNS,
+    EPHEMERIS_COLUMNS,
+    QUATERNION_COLUMNS,
+    REQUIRED_COLUMNS,
+    Telemetry,
+)
+from calib_core.timeutil import unix_to_iso
+
+from .errors import CellError, PassTooLarge, PassValidationError, show
+from .times import T_MAX_UNIX, T_MIN_UNIX
+
+#: Longest accepted ``mode`` label (characters).
+MAX_MODE_LABEL = 64
+B_COLUMNS = ("bx", "by", "bz")
+
+
+class Options:
+    """The limits of one parse: sensor range (nT), quaternion norm tolerance, the row limit and
+    the most bytes a compressed or encoded column may decode to (the upload byte limit)."""
+
+    def __init__(
+        self,
+        sensor_range_nT: float,
+        quaternion_tolerance: float,
+        max_samples: int,
+        max_decoded_bytes: int = 512 << 20,
+    ):
+        self.sensor_range_nT = float(sensor_range_nT)
+        self.quaternion_tolerance = float(quaternion_tolerance)
+        self.max_samples = int(max_samples)
+        self.max_decoded_bytes = int(max_decoded_bytes)
+
+
+
+def check_columns(names: Sequence[str], line: int | None) -> None:
+    """Duplicate, unknown, missing and partial-group columns (telemetry.md, "Columns")."""
+    seen: set[str] = set()
+    dups = [n for n in names if n in seen or seen.add(n)]  # type: ignore[func-returns-value]
+    if dups:
+        raise PassValidationError(
+            f"duplicate column {', '.join(repr(d) for d in dict.fromkeys(dups))}",
+            line=line,
+            column=",".join(dict.fromkeys(dups)),
+        )
+    unknown = [n for n in names if n not in ALL_COLUMNS]
+    if unknown:
+        s = "s" if len(unknown) > 1 else ""
+        raise PassValidationError(
+            f"unknown column{s} {', '.join(repr(u) for u in unknown)} "
+            f"(allowed: {', '.join(ALL_COLUMNS)})",
+            line=line,
+            column=",".join(unknown),
+        )
+    missing = [c for c in REQUIRED_COLUMNS if c not in seen]
+    if missing:
+        s = "s" if len(missing) > 1 else ""
+        raise PassValidationError(
+            f"missing required column{s} {', '.join(repr(m) for m in missing)}",
+            line=line,
+            column=",".join(missing),
+        )
+    for group, what in ((QUATERNION_COLUMNS, "quaternion"), (EPHEMERIS_COLUMNS, "ephemeris")):
+        present = [c for c in group if c in seen]
+        if present and len(present) != len(group):
+            absent = [c for c in group if c not in seen]
+            raise PassValidationError(
+                f"{what} columns must be given all {len(group)} or none: missing "
+                f"{', '.join(repr(a) for a in absent)} (present: {', '.join(present)})",
+                line=line,
+                column=",".join(absent),
+            )
+
+
+def check_count(n: int, opts: Options, line: int | None = None) -> None:
+    if n > opts.max_samples:
+        raise PassTooLarge(n, opts.max_samples)
+    if n == 0:
+        raise PassValidationError("the pass has no data rows", line=line)
+
+
+
+def check_lengths(lengths: dict[str, int]) -> int:
+    n = lengths["time"]
+    for name, ln in lengths.items():
+        if ln != n:
+            raise PassValidationError(
+                f"column {name!r} has {ln} values but 'time' has {n}",
+                row=min(ln, n) + 1,
+                column=name,
+            )
+    return n
+
+
+
+class Mode:
+    """``mode`` as a dictionary: labels and one code per row."""
+
+    def __init__(self, labels: Sequence[str], codes: NDArray[np.integer[Any]]):
+        self.labels = list(labels)
+        self.codes = np.asarray(codes, dtype=np.int64)
+
+    @staticmethod
+    def from_arrow(arr: pa.Array | pa.ChunkedArray) -> Mode:
+        chunks = arr.chunks if isinstance(arr, pa.ChunkedArray) else [arr]
+        labels: dict[str, int] = {}
+        parts: list[NDArray[np.int64]] = []
+        for ch in chunks:
+            if not pa.types.is_dictionary(ch.type):
+                ch = pc.dictionary_encode(ch)
+            local = [labels.setdefault(str(v), len(labels)) for v in ch.dictionary.to_pylist()]
+            remap = np.asarray(local, dtype=np.int64)
+            idx = np.asarray(ch.indices.to_numpy(zero_copy_only=False), dtype=np.int64)
+            parts.append(remap[idx] if remap.size else idx)
+        codes = np.concatenate(parts) if parts else np.empty(0, np.int64)
+        return Mode(list(labels), codes)
+
+    def array(self) -> NDArray[np.str_]:
+        width = max((len(s) for s in self.labels), default=1) or 1
+        lab = np.array(self.labels, dtype=f"<U{width}")
+        return lab[self.codes] if lab.size else np.empty(0, dtype=f"<U{width}")
+
+
+def _first_true(mask: NDArray[np.bool_]) -> int | None:
+    if mask.size and mask.any():
+        return int(np.argmax(mask))
+    return None
+
+
+def _show_time(t: float) -> str:
+    if T_MIN_UNIX <= t < T_MAX_UNIX:
+        return f"{unix_to_iso(t, 'microseconds')} ({t!r})"
+    return repr(t)
+
+
+def build(cols: dict[str, NDArray[np.float64]], mode: Mode, opts: Options, n: int) -> Telemetry:
+    """Value checks (package docstring, step 3) and the Telemetry. Raises CellError."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        found = _Findings()
+        _cell_rules(found, cols, mode)
+        t = cols["time"]
+        found.add(
+            3,
+            (t < T_MIN_UNIX) | (t >= T_MAX_UNIX),
+            "time",
+            lambda i: f"time {t[i]!r} is outside 1900-2199 (Unix seconds expected)",
+        )
+        b = np.column_stack([cols[c] for c in B_COLUMNS])
+        bnorm = np.sqrt(np.einsum("ij,ij->i", b, b))
+        found.add(
+            4,
+            bnorm > opts.sensor_range_nT,
+            ",".join(B_COLUMNS),
+            lambda i: (
+                f"|B| = {bnorm[i]:.3f} nT exceeds the sensor range of {opts.sensor_range_nT:g} nT"
+            ),
+        )
+        if n > 1:
+            _increasing_rule(found, t)
+        q = _quaternion_rule(found, cols, opts)
+        found.raise_first()
+        r = v = None
+        if "x" in cols:
+            r = np.column_stack([cols[c] for c in EPHEMERIS_COLUMNS[:3]])
+            v = np.column_stack([cols[c] for c in EPHEMERIS_COLUMNS[3:]])
+        return Telemetry(
+            time_unix=t,
+            b_nT=b,
+            mode=mode.array(),
+            quat_wxyz=q() if q is not None else None,
+            r_km=r,
+            v_km_s=v,
+            mtq=(cols["mtq"] != 0) if "mtq" in cols else None,
+            temperature_C=cols.get("temperature"),
+        )
+
+
+class _Findings:
+    """The first failing row of each rule; :meth:`raise_first` raises the smallest row."""
+
+    def __init__(self) -> None:
+        self.found: list[tuple[int, int, str, Callable[[], str]]] = []
+
+    def add(
+        self, rule: int, mask: NDArray[np.bool_], column: str, msg: Callable[[int], str]
+    ) -> None:
+        i = _first_true(mask)
+        if i is not None:
+            self.found.append((i, rule, column, lambda: msg(i)))
+
+    def raise_first(self) -> None:
+        if self.found:
+            i, _, column, msg = min(self.found, key=lambda f: (f[0], f[1]))
+            raise CellError(i, column, msg())
+
+
+def _nonfinite(a: NDArray[np.float64]) -> Callable[[int], str]:
+    return lambda i: "NaN is not allowed" if np.isnan(a[i]) else "infinite value"
+
+
+def _cell_rules(found: _Findings, cols: dict[str, NDArray[np.float64]], mode: Mode) -> None:
+    """NaN/inf anywhere, ``mtq`` not 0/1, bad mode labels (rules 0-2)."""
+    for name in ALL_COLUMNS:
+        if name in cols:
+            found.add(0, ~np.isfinite(cols[name]), name, _nonfinite(cols[name]))
+    if "mtq" in cols:
+        m = cols["mtq"]
+        found.add(1, (m != 0) & (m != 1), "mtq", lambda i: f"mtq must be 0 or 1, got {m[i]:g}")
+    bad_labels = {}
+    for code, lab in enumerate(mode.labels):
+        if lab == "":
+            bad_labels[code] = "empty mode label"
+        elif lab != lab.strip():
+            bad_labels[code] = f"mode label {show(lab)} has leading or trailing whitespace"
+        elif len(lab) > MAX_MODE_LABEL:
+            bad_labels[code] = f"mode label longer than {MAX_MODE_LABEL} characters"
+    if bad_labels:
+        codes = mode.codes
+        found.add(
+            2, np.isin(codes, list(bad_labels)), "mode", lambda i: bad_labels[int(codes[i])]
+        )
+
+
+def _increasing_rule(found: _Findings, t: NDArray[np.float64]) -> None:
+    """Times strictly increasing (rule 5); a duplicate or an earlier time names the later row."""
+    nonincr = np.concatenate([[False], np.diff(t) <= 0])
+
+    def time_msg(i: int) -> str:
+        what = "duplicates" if t[i] == t[i - 1] else "is earlier than"
+        return (
+            f"time {_show_time(t[i])} {what} the previous row's {_show_time(t[i - 1])}: "
+            "times must be strictly increasing"
+        )
+
+    found.add(5, nonincr, "time", time_msg)
+
+
+def _quaternion_rule(
+    found: _Findings, cols: dict[str, NDArray[np.float64]], opts: Options
+) -> Callable[[], NDArray[np.float64]] | None:
+    """Quaternion norm within the tolerance (rule 6); returns the normalisation to run once
+    every rule has passed (None without quaternion columns)."""
+    if "qw" not in cols:
+        return None
+    q = np.column_stack([cols[c] for c in QUATERNION_COLUMNS])
+    qn = np.sqrt(np.einsum("ij,ij->i", q, q))
+    found.add(
+        6,
+        np.abs(qn - 1.0) > opts.quaternion_tolerance,
+        ",".join(QUATERNION_COLUMNS),
+        lambda i: (
+            f"quaternion norm {qn[i]:.6g} differs from 1 by more than "
+            f"{opts.quaternion_tolerance:g}"
+        ),
+    )
+
+    def normalised() -> NDArray[np.float64]:
+        # leave rows whose norm is already 1 to rounding (4 ulp) bit-identical, so that
+        # writing and parsing a unit quaternion again is exact
+        off = np.abs(qn - 1.0) > 4 * np.finfo(np.float64).eps
+        q[off] = q[off] / qn[off, None]
+        return q
+
+    return normalised
+
+
+def first_cell_error(converters: Sequence[Callable[[], None]]) -> None:
+    """Run column converters; raise the row-major first CellError among them."""
+    errors: list[tuple[int, int, CellError]] = []
+    for j, conv in enumerate(converters):
+        try:
+            conv()
+        except CellError as e:
+            errors.append((e.index, j, e))
+    if errors:
+        raise min(errors, key=lambda e: (e[0], e[1]))[2]
+

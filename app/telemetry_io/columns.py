@@ -1,0 +1,60 @@
+"""The column converter shared by the JSON, NPZ and Parquet readers.
+
+A reader wraps its decoded columns in a :class:`ColumnSource` (how to turn one named column
+into times, a mode dictionary or float64 numbers); :func:`convert_columns` runs the
+conversions in column order, reports the row-major first cell problem of any column, then the
+value checks (``checks.build``), naming the 1-based row and the column.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from calib_core.telemetry import Telemetry
+
+from .checks import Mode, Options, build, first_cell_error
+from .errors import CellError, PassValidationError
+
+
+class ColumnSource(ABC):
+    """One format's decoded columns, converted one at a time by name."""
+
+    @abstractmethod
+    def time(self) -> NDArray[np.float64]:
+        """The ``time`` column as float64 Unix seconds (raises CellError)."""
+
+    @abstractmethod
+    def mode(self) -> Mode:
+        """The ``mode`` column as labels and codes (raises CellError)."""
+
+    @abstractmethod
+    def number(self, name: str) -> NDArray[np.float64]:
+        """A numeric column (every other column) as float64 (raises CellError)."""
+
+
+def convert_columns(names: Sequence[str], source: ColumnSource, opts: Options, n: int) -> Telemetry:
+    """The Telemetry of ``n`` rows from the columns ``names`` of ``source``; raises
+    PassValidationError naming the row (1-based) and the column of the first problem."""
+    cols: dict[str, NDArray[np.float64]] = {}
+    modes: list[Mode] = []
+
+    def conv(name: str) -> Callable[[], None]:
+        def run() -> None:
+            if name == "time":
+                cols["time"] = source.time()
+            elif name == "mode":
+                modes.append(source.mode())
+            else:
+                cols[name] = source.number(name)
+
+        return run
+
+    try:
+        first_cell_error([conv(name) for name in names])
+        return build(cols, modes[0], opts, n)
+    except CellError as e:
+        raise PassValidationError(e.message, row=e.index + 1, column=e.column) from None

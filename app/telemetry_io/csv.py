@@ -1,0 +1,258 @@
+"""CSV passes: a header row, then one sample per record (UTF-8, optional BOM, ``\n``/``\r\n``).
+
+Fast path: ``pyarrow.csv`` with explicit column types (multi-threaded), vectorised checks. On
+any failure, and when a number cell carries surrounding spaces or tabs (which Arrow's number
+reader trims, though they are not allowed), the body is parsed again by a slow precise
+pass (Python ``csv``) that locates the physical line; both passes share the number parser
+(Arrow's cast) and all value checks.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from array import array
+from collections.abc import Callable
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.csv as pacsv
+from numpy.typing import NDArray
+
+from calib_core.telemetry import REQUIRED_COLUMNS, Telemetry
+
+from .cells import ISO_RE, NUMBER_RE, strings_to_float
+from .checks import Mode, Options, build, check_columns, check_count, first_cell_error
+from .errors import CellError, PassTooLarge, PassValidationError, show
+from .times import parse_time_strings
+
+_CSV_BLOCK_ROWS = 65_536
+_CSV_BLOCK_BYTES = 4 << 20
+_BOM = b"\xef\xbb\xbf"
+#: A space or tab next to a field boundary: a cell that may be a padded number.
+_PADDING = tuple(w + s for w in (b" ", b"\t") for s in (b",", b"\n", b"\r")) + tuple(
+    s + w for w in (b" ", b"\t") for s in (b",", b"\n", b"\r")
+)
+
+
+class FastPathError(Exception):
+    """The fast path cannot decide; the slow pass finds (or rules out) the problem."""
+
+
+def _may_be_padded(body: bytes) -> bool:
+    """Whether a cell may hold surrounding spaces or tabs: two scans of the body when it holds
+    neither character, at most fourteen else."""
+    if b" " not in body and b"\t" not in body:
+        return False
+    return body.endswith((b" ", b"\t")) or any(p in body for p in _PADDING)
+
+
+def _csv_header(body: bytes) -> list[str]:
+    end = body.find(b"\n")
+    first = body if end < 0 else body[:end]
+    try:
+        text = first.decode("utf-8").rstrip("\r")
+    except UnicodeDecodeError:
+        raise PassValidationError("the CSV header is not valid UTF-8", line=1) from None
+    fields = next(csv.reader([text]), [])
+    if not fields or all(f == "" for f in fields):
+        raise PassValidationError(
+            "a CSV header row naming the columns is required on line 1 "
+            f"(e.g. {','.join(REQUIRED_COLUMNS)})",
+            line=1,
+        )
+    looks_data = [f for f in fields if NUMBER_RE.fullmatch(f) or ISO_RE.fullmatch(f)]
+    if looks_data:
+        raise PassValidationError(
+            "line 1 must be a header naming the columns, but it holds data "
+            f"({show(looks_data[0])}); add a header such as {','.join(REQUIRED_COLUMNS)}",
+            line=1,
+        )
+    return fields
+
+
+def parse_csv(body: bytes, opts: Options) -> Telemetry:
+    if body.startswith(_BOM):
+        body = body[len(_BOM) :]
+    header = _csv_header(body)
+    check_columns(header, line=1)
+    try:
+        return _parse_csv_fast(body, header, opts)
+    except FastPathError:
+        return _parse_csv_slow(body, header, opts)
+
+
+def _arrow_csv_type(name: str) -> pa.DataType:
+    if name == "time":
+        return pa.string()
+    if name == "mode":
+        return pa.dictionary(pa.int32(), pa.string())
+    return pa.float64()
+
+
+def _read_arrow(
+    body: bytes, header: list[str], types: dict[str, pa.DataType], include: list[str]
+) -> pa.Table:
+    try:
+        return pacsv.read_csv(
+            pa.BufferReader(body),
+            read_options=pacsv.ReadOptions(
+                column_names=header, skip_rows=1, use_threads=True, block_size=_CSV_BLOCK_BYTES
+            ),
+            parse_options=pacsv.ParseOptions(newlines_in_values=False),
+            convert_options=pacsv.ConvertOptions(
+                column_types=types,
+                include_columns=include,
+                null_values=[""],
+                strings_can_be_null=False,
+                quoted_strings_can_be_null=False,
+                check_utf8=True,
+            ),
+        )
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError, pa.ArrowTypeError):
+        raise FastPathError() from None
+
+
+def _has_padded_number(body: bytes, header: list[str]) -> bool:
+    """Whether a numeric cell has surrounding spaces or tabs (Arrow's number reader trims
+    them); read again as text only when the body holds a blank next to a field boundary."""
+    if not _may_be_padded(body):
+        return False
+    numeric = [h for h in header if h not in ("time", "mode")]
+    table = _read_arrow(body, header, dict.fromkeys(numeric, pa.string()), numeric)
+    return any(
+        pc.any(pc.match_substring_regex(table.column(h), r"^[ \t]|[ \t]$")).as_py()
+        for h in numeric
+    )
+
+
+def _parse_csv_fast(body: bytes, header: list[str], opts: Options) -> Telemetry:
+    table = _read_arrow(body, header, {h: _arrow_csv_type(h) for h in header}, header)
+    n = table.num_rows
+    if n > opts.max_samples:
+        raise PassTooLarge(n, opts.max_samples)
+    if n == 0 or any(table.column(h).null_count for h in header):
+        raise FastPathError()
+    if _has_padded_number(body, header):
+        raise FastPathError()
+    try:
+        cols: dict[str, NDArray[np.float64]] = {}
+        for h in header:
+            if h not in ("time", "mode"):
+                cols[h] = np.asarray(table.column(h).to_numpy(), dtype=np.float64)
+        cols["time"], _ = parse_time_strings(table.column("time").combine_chunks())
+        mode = Mode.from_arrow(table.column("mode"))
+        return build(cols, mode, opts, n)
+    except CellError:
+        raise FastPathError() from None
+
+
+def _decode_csv(body: bytes, header: list[str]) -> str:
+    try:
+        return body.decode("utf-8")
+    except UnicodeDecodeError as e:
+        prefix = body[: e.start].decode("utf-8")
+        line = prefix.count("\n") + prefix.count("\r") - prefix.count("\r\n") + 1
+        recs = [r for r in csv.reader(io.StringIO(prefix, newline="")) if r]
+        at_line_start = prefix == "" or prefix.endswith(("\n", "\r"))
+        row: int | None = len(recs) if at_line_start else len(recs) - 1
+        fields = 1 if at_line_start or not recs else len(recs[-1])
+        col = header[fields - 1] if fields <= len(header) else None
+        if not row or row < 1:
+            row, col = None, None
+        raise PassValidationError("invalid UTF-8", row=row, line=line, column=col) from None
+
+
+class _SlowPass:
+    """The precise pass: Python ``csv`` records with physical lines, converted per block of
+    ``_CSV_BLOCK_ROWS`` rows (the first cell problem of a block is reported at once)."""
+
+    def __init__(self, header: list[str], opts: Options) -> None:
+        self.header = header
+        self.opts = opts
+        self.lines = array("q")  # the physical line of every row
+        self.buf: list[list[str]] = [[] for _ in header]
+        self.parts: dict[str, list[NDArray[np.float64]]] = {h: [] for h in header if h != "mode"}
+        self.mode_parts: list[pa.Array] = []
+        self.fmt: str | None = None
+
+    def _convert(self, name: str, arr: pa.Array) -> Callable[[], None]:
+        def run() -> None:
+            if name == "time":
+                vals, self.fmt = parse_time_strings(arr, self.fmt)
+                self.parts["time"].append(vals)
+            elif name == "mode":
+                self.mode_parts.append(arr)
+            else:
+                self.parts[name].append(strings_to_float(arr, name))
+
+        return run
+
+    def flush(self) -> None:
+        base = len(self.lines) - len(self.buf[0])
+        if not self.buf[0]:
+            return
+        arrays = [pa.array(col, pa.string()) for col in self.buf]
+        try:
+            pairs = zip(self.header, arrays, strict=True)
+            first_cell_error([self._convert(h, a) for h, a in pairs])
+        except CellError as e:
+            i = base + e.index
+            raise PassValidationError(
+                e.message, row=i + 1, line=self.lines[i], column=e.column
+            ) from None
+        for col in self.buf:
+            col.clear()
+
+    def add(self, rec: list[str], start: int) -> None:
+        """One non-blank record starting on physical line ``start``."""
+        ncol = len(self.header)
+        if len(rec) != ncol:
+            self.flush()
+            raise PassValidationError(
+                f"expected {ncol} fields ({','.join(self.header)}), got {len(rec)}",
+                row=len(self.lines) + 1,
+                line=start,
+                column=self.header[len(rec)] if len(rec) < ncol else None,
+            )
+        if len(self.lines) >= self.opts.max_samples:
+            raise PassTooLarge(len(self.lines) + 1, self.opts.max_samples, at_least=True)
+        self.lines.append(start)
+        for col, cell in zip(self.buf, rec, strict=True):
+            col.append(cell)
+        if len(self.buf[0]) >= _CSV_BLOCK_ROWS:
+            self.flush()
+
+    def finish(self) -> Telemetry:
+        self.flush()
+        n = len(self.lines)
+        check_count(n, self.opts)
+        cols = {name: np.concatenate(p) for name, p in self.parts.items()}
+        mode = Mode.from_arrow(pa.chunked_array(self.mode_parts, pa.string()))
+        try:
+            return build(cols, mode, self.opts, n)
+        except CellError as e:
+            raise PassValidationError(
+                e.message, row=e.index + 1, line=self.lines[e.index], column=e.column
+            ) from None
+
+
+def _parse_csv_slow(body: bytes, header: list[str], opts: Options) -> Telemetry:
+    """The precise pass (:class:`_SlowPass`) over the whole body."""
+    text = _decode_csv(body, header)
+    reader = csv.reader(io.StringIO(text, newline=""), strict=True)
+    slow = _SlowPass(header, opts)
+    try:
+        next(reader, None)
+        prev = reader.line_num
+        for rec in reader:
+            start = prev + 1
+            prev = reader.line_num
+            if rec:
+                slow.add(rec, start)
+    except csv.Error as e:
+        raise PassValidationError(
+            f"malformed CSV: {e}", row=len(slow.lines) + 1, line=reader.line_num
+        ) from None
+    return slow.finish()

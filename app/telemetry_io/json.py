@@ -1,0 +1,251 @@
+"""Columnar JSON passes: one object of columns, ``{"time": [...], "bx": [...], ...}``.
+
+The object is read one column at a time (the key, then that column's array with the standard
+``json`` decoder), and each array is converted to numpy before the next is decoded, so the
+Python objects of only one column are alive at once. Before a numeric column is decoded its
+commas are counted: an array of more values than the row limit answers 413 without being
+built. Nesting deeper than the interpreter's recursion limit (``[[[[...``) is an invalid
+pass, not a crash. A syntax error anywhere is reported first, then the structure, then cells.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from json.decoder import scanstring  # type: ignore[attr-defined]
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+from numpy.typing import NDArray
+
+from calib_core.telemetry import ALL_COLUMNS, Telemetry
+
+from .checks import Mode, Options, check_columns, check_count, check_lengths
+from .columns import ColumnSource, convert_columns
+from .errors import CellError, PassTooLarge, PassValidationError, show
+from .times import parse_time_strings
+
+_WS = re.compile(r"[ \t\n\r]*")
+_DECODER = json.JSONDecoder()
+
+
+def _json_kind(v: object) -> str:
+    t = type(v)
+    if t is float or t is int:
+        return "number"
+    if t is str:
+        return "string"
+    if v is None:
+        return "null"
+    return "other"
+
+
+def _json_floats(values: list[Any], column: str, allow_bool: bool = False) -> NDArray[np.float64]:
+    types = set(map(type, values))
+    allowed = {int, float, bool} if allow_bool else {int, float}
+    if types <= allowed:
+        try:
+            return np.array(values, dtype=np.float64)
+        except OverflowError:
+            for i, v in enumerate(values):
+                if type(v) is int and abs(v) > 1.7e308:
+                    raise CellError(i, column, f"{show(v)} is out of float64 range") from None
+            raise
+    for i, v in enumerate(values):
+        if type(v) not in allowed:
+            if v is None:
+                raise CellError(i, column, "empty cell (null)")
+            what = "0 or 1" if allow_bool else "a number"
+            raise CellError(i, column, f"{show(v)} is not {what}")
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+def _json_times(values: list[Any]) -> NDArray[np.float64]:
+    types = set(map(type, values))
+    first = _json_kind(values[0])
+    if types <= {int, float}:
+        return _json_floats(values, "time")
+    if types == {str}:
+        return parse_time_strings(pa.array(values, pa.string()))[0]
+    for i, v in enumerate(values):
+        k = _json_kind(v)
+        if k == "null":
+            raise CellError(i, "time", "empty cell (null)")
+        if k == "other" or first not in ("number", "string"):
+            bad = i if k == "other" else 0
+            raise CellError(bad, "time", f"{show(values[bad])} is not a time")
+        if k != first:
+            raise CellError(
+                i,
+                "time",
+                f"{show(v)} is {'Unix seconds' if k == 'number' else 'an ISO 8601 time'} but "
+                f"row 1 is {'Unix seconds' if first == 'number' else 'an ISO 8601 time'} "
+                "(mixed formats)",
+            )
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+def _json_mode(values: list[Any]) -> Mode:
+    if set(map(type, values)) <= {str}:
+        return Mode.from_arrow(pa.array(values, pa.string()))
+    for i, v in enumerate(values):
+        if type(v) is not str:
+            if v is None:
+                raise CellError(i, "mode", "empty cell (null)")
+            raise CellError(i, "mode", f"{show(v)} is not a mode label (a string)")
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+class _Column:
+    """One decoded top-level member: its name, array length or other JSON type, and (for a
+    known column) the converted values or the cell error they raised."""
+
+    def __init__(self, name: str, value: Any) -> None:
+        self.name = name
+        self.length = len(value) if isinstance(value, list) else None
+        self.type_name = type(value).__name__
+        self.values: NDArray[np.float64] | Mode | None = None
+        self.error: CellError | None = None
+
+
+def _convert(name: str, values: list[Any]) -> NDArray[np.float64] | Mode:
+    if name == "time":
+        return _json_times(values) if values else np.empty(0, np.float64)
+    if name == "mode":
+        return _json_mode(values)
+    return _json_floats(values, name, allow_bool=name == "mtq")
+
+
+def _screen_length(text: str, idx: int, opts: Options) -> None:
+    """413 when the flat array at ``text[idx]`` (no strings, no nesting before its first ``]``)
+    holds more values than the row limit, counted by its commas before it is decoded."""
+    if not text.startswith("[", idx):
+        return
+    end = text.find("]", idx)
+    commas = text.count(",", idx, end) if end > 0 else 0
+    if commas >= opts.max_samples and max(text.find(c, idx + 1, end) for c in '"[{') < 0:
+        raise PassTooLarge(commas + 1, opts.max_samples)
+
+
+def _members(text: str, opts: Options) -> list[_Column]:
+    """The top-level members of the object in ``text``, each column converted as it is read.
+    Raises json.JSONDecodeError with the standard decoder's messages."""
+
+    def ws(text: str, i: int) -> re.Match[str]:
+        m = _WS.match(text, i)
+        assert m is not None  # the pattern matches the empty string
+        return m
+
+    idx = ws(text, 0).end()
+    if not text.startswith("{", idx):
+        raise _NotAnObjectError()
+    out: list[_Column] = []
+    idx = ws(text, idx + 1).end()
+    if text.startswith("}", idx):
+        idx += 1
+    else:
+        while True:
+            if not text.startswith('"', idx):
+                raise json.JSONDecodeError(
+                    "Expecting property name enclosed in double quotes", text, idx
+                )
+            key, idx = scanstring(text, idx + 1)
+            idx = ws(text, idx).end()
+            if not text.startswith(":", idx):
+                raise json.JSONDecodeError("Expecting ':' delimiter", text, idx)
+            idx = ws(text, idx + 1).end()
+            _screen_length(text, idx, opts)
+            value, idx = _DECODER.raw_decode(text, idx)
+            out.append(_read_member(key, value, out))
+            del value
+            idx = ws(text, idx).end()
+            if text.startswith(",", idx):
+                idx = ws(text, idx + 1).end()
+                continue
+            if not text.startswith("}", idx):
+                raise json.JSONDecodeError("Expecting ',' delimiter", text, idx)
+            idx += 1
+            break
+    idx = ws(text, idx).end()
+    if idx != len(text):
+        raise json.JSONDecodeError("Extra data", text, idx)
+    return out
+
+
+def _read_member(key: str, value: Any, seen: list[_Column]) -> _Column:
+    col = _Column(key, value)
+    known = key in ALL_COLUMNS and all(c.name != key for c in seen)
+    if known and isinstance(value, list):
+        try:
+            col.values = _convert(key, value)
+        except CellError as e:
+            col.error = e
+    return col
+
+
+class _NotAnObjectError(Exception):
+    pass
+
+
+class _Converted(ColumnSource):
+    def __init__(self, columns: dict[str, _Column]) -> None:
+        self.columns = columns
+
+    def _get(self, name: str) -> Any:
+        col = self.columns[name]
+        if col.error is not None:
+            raise col.error
+        return col.values
+
+    def time(self) -> NDArray[np.float64]:
+        out: NDArray[np.float64] = self._get("time")
+        return out
+
+    def mode(self) -> Mode:
+        out: Mode = self._get("mode")
+        return out
+
+    def number(self, name: str) -> NDArray[np.float64]:
+        out: NDArray[np.float64] = self._get(name)
+        return out
+
+
+def _decode_text(body: bytes) -> str:
+    try:
+        return body.decode(json.detect_encoding(body), "surrogatepass")
+    except UnicodeDecodeError:
+        raise PassValidationError("the JSON body is not valid UTF-8") from None
+
+
+def parse_json(body: bytes, opts: Options) -> Telemetry:
+    """A columnar JSON pass (package docstring for the rules)."""
+    text = _decode_text(body)
+    try:
+        members = _members(text, opts)
+    except json.JSONDecodeError as e:
+        raise PassValidationError(
+            f"not valid JSON: {e.msg} (JSON line {e.lineno}, column {e.colno})"
+        ) from None
+    except RecursionError:
+        raise PassValidationError(
+            "not valid JSON: nested too deeply (a pass holds arrays of numbers and strings)"
+        ) from None
+    except _NotAnObjectError:
+        raise PassValidationError(
+            'a JSON pass is one object of columns: {"time": [...], "bx": [...], ...}'
+        ) from None
+    del text
+    names = [c.name for c in members]
+    for j, c in enumerate(members):
+        if c.name in names[:j]:
+            raise PassValidationError(f"duplicate column {c.name!r}", column=c.name)
+    check_columns(names, line=None)
+    for c in members:
+        if c.length is None:
+            raise PassValidationError(
+                f"column {c.name!r} must be a JSON array, got {c.type_name}", column=c.name
+            )
+    n = check_lengths({c.name: c.length or 0 for c in members})
+    check_count(n, opts)
+    return convert_columns(names, _Converted({c.name: c for c in members}), opts, n)
