@@ -4,7 +4,9 @@ column with nothing stored, idempotent re-upload, 409 overlap, 413, 415, listing
 from __future__ import annotations
 
 import asyncio
+import io
 import json
+import zipfile
 from collections.abc import Iterator
 from typing import Any
 
@@ -376,3 +378,39 @@ def test_ingest_metrics_count_new_passes_only(client: TestClient, sc, operator, 
     assert client.post(_url(sc), content=body, headers={**operator, **CSV}).status_code == 201
     assert client.post(_url(sc), content=body, headers={**operator, **CSV}).status_code == 200
     assert samples() == before + 25
+
+
+def test_hostile_bodies_are_4xx_problems_naming_the_place(
+    client: TestClient, app, sc, operator
+) -> None:
+    nested = b'{"time": ' + b"[" * 100_000
+    p = problem_of(client.post(_url(sc), content=nested, headers={**operator, **JSON}), 422)
+    assert "nested too deeply" in p["detail"]
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as zf:
+        zf.writestr("time", b"\x00" * 16)
+    npz = {"Content-Type": "application/x-npz"}
+    p = problem_of(client.post(_url(sc), content=buf.getvalue(), headers={**operator, **npz}), 422)
+    assert p["errors"][0]["column"] == "time" and "not a .npy array" in p["detail"]
+    rows = _set(csv_rows(pass_csv(n=5)), 3, "by", " 12.5")
+    p = problem_of(
+        client.post(_url(sc), content=csv_from_rows(rows), headers={**operator, **CSV}), 422
+    )
+    assert (p["errors"][0]["row"], p["errors"][0]["column"]) == (3, "by")
+    assert "whitespace" in p["detail"]
+    assert table_counts(app)["passes"] == 0
+
+
+def test_npz_inflating_beyond_the_upload_limit_is_413(db_url: str, keys) -> None:
+    app = create_app(Settings(database_url=db_url, max_upload_bytes=200_000))
+    admin = {"Authorization": f"Bearer {keys['admin']}"}
+    buf = io.BytesIO()
+    n = 1_000_000  # 8 MB a column once inflated, about 8 kB deflated
+    zeros = {c: np.zeros(n) for c in ("time", "bx", "by", "bz")}
+    np.savez_compressed(buf, **zeros, mode=np.full(n, "e"))
+    assert len(buf.getvalue()) < 200_000
+    with TestClient(app) as c:
+        sc = c.post("/api/v1/spacecraft", json=spacecraft_payload(), headers=admin).json()
+        headers = {**admin, "Content-Type": "application/x-npz"}
+        p = problem_of(c.post(_url(sc), content=buf.getvalue(), headers=headers), 413)
+        assert "200000" in p["detail"] and "decompressed" in p["detail"]
