@@ -31,17 +31,17 @@ Modules: :mod:`.csv`, :mod:`.json`, :mod:`.npz`, :mod:`.parquet` (one reader per
 :mod:`.checks` (structure and value rules), :mod:`.times` and :mod:`.cells` (cell parsing),
 :mod:`.export` (the writers), :mod:`.errors`.
 
-Memory per upload (``bench/upload_memory.py`` measures it): nothing is decompressed or built
-before the declared sizes pass the limits. ``max_samples`` bounds the rows, checked from the
-CSV row count, the JSON array's commas, the ``.npy`` headers and the Parquet footer;
-``max_decoded_bytes`` (the upload byte limit) bounds what an NPZ member or Parquet column
-decodes to (zip central directory, ``.npy`` header shape and dtype, Parquet page sizes with 8
-bytes a row for numeric columns; string dictionaries before they are expanded), so a
-compressed body is held to the bounds of an uncompressed one. Peak memory on top of the body,
-measured for a 10 Hz day: CSV about 1.5x the body, JSON about 4x, NPZ about 1.2x and Parquet
-about 2x its decoded size; the worst case is about 10x a JSON body made of one column of
-three-character numbers (each a Python float while that column is converted), and for the
-compressed formats about 3x ``max_decoded_bytes``.
+Memory per upload (``bench/upload_memory.py``): nothing is decompressed or built before the
+declared sizes pass the limits. ``max_samples`` bounds the rows, checked from the JSON array's
+commas, the ``.npy`` headers and the Parquet footer (CSV: while reading); ``max_decoded_bytes``
+(the upload byte limit) bounds what NPZ members and Parquet columns decode to (zip central
+directory; ``.npy`` shape and dtype against the member's size; Parquet page sizes with 8 bytes
+a row for numeric columns; string dictionaries before they are expanded), so a compressed body
+is held to the bounds of an uncompressed one. Peak memory during a parse, on top of the body
+(measured): CSV 5.1x the body for a 10 Hz day and 10x at worst (the densest rows,
+``i,0,0,0,e,0``); JSON 5.5x (one column's Python objects at a time); NPZ and Parquet about 4x
+their decoded size (so at most about 4x ``max_decoded_bytes``); a bomb of either is refused
+from its declared sizes with no measurable allocation.
 """
 
 from __future__ import annotations
