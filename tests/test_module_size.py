@@ -12,10 +12,6 @@ MAX_FUNCTION_LINES = 80
 #: still to be split; each entry is a module path, or "path:function"
 KNOWN_EXCEPTIONS = frozenset(
     {
-        "app/telemetry_io.py",
-        "app/telemetry_io.py:_iso_group_ns",
-        "app/telemetry_io.py:_build_checked",
-        "app/telemetry_io.py:_parse_csv_slow",
         "app/demo.py:seed_demo",
         "app/ui/plots.py:bias_history_svg",
         "app/ui/views.py:spacecraft_page",

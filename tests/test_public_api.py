@@ -10,8 +10,8 @@ import calib_core
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: modules still being reorganised; they import calib_core's submodules directly for now
-KNOWN_EXCEPTIONS = ("app/telemetry_io",)
+#: modules allowed to import calib_core's submodules directly (none)
+KNOWN_EXCEPTIONS: tuple[str, ...] = ()
 
 
 def _calib_core_imports(folder: str) -> list[tuple[str, str, list[str]]]:
