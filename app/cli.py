@@ -41,7 +41,12 @@ def _build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("estimate", help="offline bias estimation from CSV passes (no database)")
     e.add_argument("passes", nargs="+", metavar="PASS.csv")
-    e.add_argument("--tle", required=True, metavar="TLE_FILE", help="TLE file (2 or 3 line sets)")
+    e.add_argument(
+        "--tle",
+        required=True,
+        metavar="TLE_FILE",
+        help="TLE file (2 or 3 line sets) or CCSDS OMM file (JSON, XML or KVN)",
+    )
     e.add_argument(
         "--method",
         default=None,

@@ -14,10 +14,11 @@ from pydantic import ValidationError
 
 from app.schemas.config import SpacecraftConfig
 from calib_core.estimate import Comparison, estimate, estimate_all
+from calib_core.omm import parse_orbit_text
 from calib_core.result import EstimateResult
 from calib_core.telemetry import Telemetry
 from calib_core.timeutil import iso_to_unix
-from calib_core.tle import TleError, parse_tle_text
+from calib_core.tle import TleError
 
 
 class _Progress:
@@ -134,7 +135,7 @@ def estimate_command(args: argparse.Namespace) -> int:
         cfg_model = _load_config(args.config)
         method = args.method or cfg_model.estimation.method
         try:
-            tles = parse_tle_text(Path(args.tle).read_text())
+            tles = parse_orbit_text(Path(args.tle).read_text())
         except OSError as exc:
             return _fail(f"cannot read TLE file: {exc}")
         say(f"{len(tles)} element set(s) from {args.tle}")

@@ -8,9 +8,9 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from app.db.models import ApiKey, Pass, TleRecord
+from app.services.orbits import record_norad_id
 from app.services.spacecraft import SpacecraftView
 from calib_core.timeutil import unix_to_iso
-from calib_core.tle import parse_tle
 
 EXAMPLE_TLE: Any = [
     "1 25544U 98067A   08264.51782528 -.00002182  00000-0 -11606-4 0  2927",
@@ -64,6 +64,9 @@ class SpacecraftCreate(BaseModel):
     name: str = Field(min_length=1, max_length=200)
     norad_id: int = Field(ge=1, le=999_999_999, description="NORAD catalogue number")
     tle: TleLines | None = Field(None, description="[line1, line2]")
+    omm: dict[str, Any] | list[dict[str, Any]] | None = Field(
+        None, description="CCSDS OMM as CelesTrak GP JSON: one object or a list"
+    )
     config: dict[str, Any] | None = Field(
         None, description="spacecraft configuration (interfaces.md); defaults filled"
     )
@@ -123,7 +126,7 @@ class SpacecraftOut(BaseModel):
             name=sc.name,
             norad_id=sc.norad_id,
             config=sc.config,
-            tle=[t.line1, t.line2] if t else None,
+            tle=[t.line1, t.line2] if t and t.line1 and t.line2 else None,
             tle_epoch=unix_to_iso(t.epoch_unix) if t else None,
             created_at=_iso(sc.created_at) or "",
             updated_at=_iso(sc.updated_at) or "",
@@ -135,7 +138,10 @@ class TleIn(BaseModel):
     model_config = ConfigDict(
         extra="forbid", json_schema_extra={"examples": [{"tle": EXAMPLE_TLE}]}
     )
-    tle: TleLines = Field(description="[line1, line2]")
+    tle: TleLines | None = Field(None, description="[line1, line2]")
+    omm: dict[str, Any] | list[dict[str, Any]] | None = Field(
+        None, description="CCSDS OMM as CelesTrak GP JSON: one object or a list"
+    )
 
 
 class TleOut(BaseModel):
@@ -161,7 +167,12 @@ class TleOut(BaseModel):
     norad_id: int
     epoch: str
     epoch_unix: float
-    tle: TleLines
+    kind: Literal["tle", "omm"] = Field("tle", description="how the element set was given")
+    element_set_no: int | None = None
+    tle: TleLines | None = Field(
+        None, description="[line1, line2]; null for an OMM whose catalogue number no TLE carries"
+    )
+    omm: dict[str, Any] | None = Field(None, description="the OMM fields (GP JSON), if an OMM")
     created_at: str
     warnings: list[str] = Field(default_factory=list)
 
@@ -170,10 +181,13 @@ class TleOut(BaseModel):
         return TleOut(
             id=r.id,
             spacecraft_id=r.spacecraft_id,
-            norad_id=parse_tle(r.line1, r.line2).norad_id,
+            norad_id=record_norad_id(r),
             epoch=unix_to_iso(r.epoch_unix),
             epoch_unix=r.epoch_unix,
-            tle=[r.line1, r.line2],
+            kind="omm" if r.kind == "omm" else "tle",
+            element_set_no=r.element_set_no,
+            tle=[r.line1, r.line2] if r.line1 and r.line2 else None,
+            omm=r.omm,
             created_at=_iso(r.created_at) or "",
             warnings=warnings or [],
         )

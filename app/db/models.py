@@ -65,7 +65,10 @@ class Spacecraft(Base):
 
 
 class TleRecord(Base):
-    """One element set of a spacecraft's TLE history (every posted TLE is kept)."""
+    """One element set of a spacecraft's TLE history (every posted TLE or OMM is kept).
+
+    ``kind`` is ``tle`` or ``omm``; an OMM keeps its fields (``omm``, CelesTrak GP JSON) and
+    the equivalent TLE lines only when a TLE can carry its catalogue number (<= 339999)."""
 
     __tablename__ = "tles"
     __table_args__ = (UniqueConstraint("spacecraft_id", "line1", "line2"),)
@@ -75,8 +78,12 @@ class TleRecord(Base):
         ForeignKey("spacecraft.id", ondelete="CASCADE"), index=True
     )
     epoch_unix: Mapped[float] = mapped_column(Double)
-    line1: Mapped[str] = mapped_column(String(69))
-    line2: Mapped[str] = mapped_column(String(69))
+    line1: Mapped[str | None] = mapped_column(String(69), nullable=True)
+    line2: Mapped[str | None] = mapped_column(String(69), nullable=True)
+    kind: Mapped[str] = mapped_column(String(8), default="tle", server_default="tle")
+    norad_id: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    element_set_no: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    omm: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     created_at: Mapped[dt.datetime] = mapped_column(UtcDateTime(), default=utcnow)
 
 

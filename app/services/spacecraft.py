@@ -15,6 +15,7 @@ from app.db.models import Spacecraft, TleRecord, utcnow
 from app.schemas.config import SpacecraftConfig
 from calib_core.tle import Tle, TleError, parse_tle
 
+from . import orbits
 from .errors import DuplicateNameError, InvalidInputError, InvalidTleError, NotFoundError
 
 
@@ -166,25 +167,28 @@ def create(
     config: dict[str, Any] | None,
     tle: list[str] | None,
     default_sensor_range_nT: float | None = None,
+    element_sets: list[Tle] | None = None,
 ) -> SpacecraftView:
+    """Register a spacecraft; ``tle`` (two lines) or ``element_sets`` (e.g. OMM records) start
+    its history."""
     cfg = validate_config(config, default_sensor_range_nT=default_sensor_range_nT)
-    parsed = check_tle(tle) if tle is not None else None
+    sets = list(element_sets or [])
+    if tle is not None:
+        sets.append(check_tle(tle))
     _name_taken(session, name)
     sc = Spacecraft(name=name, norad_id=norad_id, config=cfg)
     session.add(sc)
     try:
         session.flush()
-        rec = None
-        if parsed is not None:
-            rec = _tle_record(sc.id, parsed)
-            session.add(rec)
+        for el in sets:
+            _add_tle_if_new(session, sc.id, el)
         session.commit()
     except IntegrityError:
         session.rollback()
         _name_taken(session, name)
         raise
-    warnings = _norad_warning(parsed, norad_id) if parsed is not None else []
-    return SpacecraftView(sc, rec, warnings)
+    warnings = [w for el in sets for w in _norad_warning(el, norad_id)]
+    return SpacecraftView(sc, latest_tle(session, sc.id) if sets else None, warnings)
 
 
 def patch(session: Session, spacecraft_id: int, changes: dict[str, Any]) -> SpacecraftView:
@@ -221,27 +225,11 @@ def patch(session: Session, spacecraft_id: int, changes: dict[str, Any]) -> Spac
     return SpacecraftView(sc, latest_tle(session, sc.id), warnings)
 
 
-def _tle_record(spacecraft_id: int, tle: Tle) -> TleRecord:
-    return TleRecord(
-        spacecraft_id=spacecraft_id, epoch_unix=tle.epoch_unix, line1=tle.line1, line2=tle.line2
-    )
-
-
-def _find_tle(session: Session, spacecraft_id: int, tle: Tle) -> TleRecord | None:
-    return session.execute(
-        select(TleRecord).where(
-            TleRecord.spacecraft_id == spacecraft_id,
-            TleRecord.line1 == tle.line1,
-            TleRecord.line2 == tle.line2,
-        )
-    ).scalar_one_or_none()
-
-
 def _add_tle_if_new(session: Session, spacecraft_id: int, tle: Tle) -> tuple[TleRecord, bool]:
-    found = _find_tle(session, spacecraft_id, tle)
+    found = orbits.find_record(session, spacecraft_id, tle)
     if found is not None:
         return found, False
-    rec = _tle_record(spacecraft_id, tle)
+    rec = orbits.new_record(spacecraft_id, tle)
     session.add(rec)
     session.flush()
     return rec, True
@@ -254,18 +242,25 @@ def add_tle(
 
     Returns (record, created, warnings).
     """
+    ((rec, created),), warnings = add_element_sets(session, spacecraft_id, [check_tle(lines)])
+    return rec, created, warnings
+
+
+def add_element_sets(
+    session: Session, spacecraft_id: int, sets: list[Tle]
+) -> tuple[list[tuple[TleRecord, bool]], list[str]]:
+    """Add parsed element sets (TLE or OMM) in one transaction; ([(record, created)], warnings)."""
     sc = get(session, spacecraft_id)
-    parsed = check_tle(lines)
     try:
-        rec, created = _add_tle_if_new(session, sc.id, parsed)
+        out = [_add_tle_if_new(session, sc.id, el) for el in sets]
         session.commit()
     except IntegrityError:  # a racing identical post
         session.rollback()
-        found = _find_tle(session, spacecraft_id, parsed)
-        if found is None:
+        found = [orbits.find_record(session, spacecraft_id, el) for el in sets]
+        if any(f is None for f in found):
             raise
-        rec, created = found, False
-    return rec, created, _norad_warning(parsed, sc.norad_id)
+        out = [(f, False) for f in found if f is not None]
+    return out, [w for el in sets for w in _norad_warning(el, sc.norad_id)]
 
 
 def list_tle_records(
@@ -284,7 +279,7 @@ def tles(session: Session, spacecraft_id: int) -> list[Tle]:
     """The whole TLE history as parsed element sets, oldest epoch first (for the estimators:
     ``calib_core.ephemeris.propagate`` picks the nearest epoch per sample)."""
     recs, _ = list_tle_records(session, spacecraft_id)
-    return [parse_tle(r.line1, r.line2) for r in recs]
+    return [orbits.element_set(r) for r in recs]
 
 
 def config_of(session: Session, spacecraft_id: int) -> SpacecraftConfig:

@@ -396,7 +396,7 @@ def spacecraft_page(
         norad_id=sc.norad_id,
         config=sc.config or {},
         tle_epoch=fmt_time(tle.epoch_unix) if tle is not None else "",
-        tle_lines=[tle.line1, tle.line2] if tle is not None else [],
+        tle_lines=[ln for ln in (tle.line1, tle.line2) if ln] if tle is not None else [],
         axes=axes,
         current=cur,
         window_days=days,

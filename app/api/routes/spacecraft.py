@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter, Body, Response, status
+from fastapi import APIRouter, Body, Depends, Query, Response, status
 
 from app.api.deps import Admin, Operator, PageDep, SessionDep, SettingsDep, Viewer
+from app.api.orbit_body import OrbitBody, orbit_body, validated
 from app.api.problems import problem_responses
 from app.api.schemas import (
     SpacecraftCreate,
@@ -15,9 +16,26 @@ from app.api.schemas import (
     TleIn,
     TleOut,
 )
+from app.services import orbits
 from app.services import spacecraft as svc
+from app.services.errors import InvalidInputError
+from calib_core.tle import Tle
 
 router = APIRouter(prefix="/spacecraft", tags=["spacecraft"])
+
+
+def _ORBIT_BODY_DOC(schema: str) -> dict[str, Any]:
+    ref = {"$ref": f"#/components/schemas/{schema}"}
+    return {
+        "requestBody": {
+            "required": True,
+            "content": {
+                "application/json": {"schema": ref},
+                "application/xml": {"schema": {"type": "string", "description": "CCSDS OMM XML"}},
+                "text/plain": {"schema": {"type": "string", "description": "CCSDS OMM KVN"}},
+            },
+        }
+    }
 
 
 @router.post(
@@ -28,20 +46,44 @@ router = APIRouter(prefix="/spacecraft", tags=["spacecraft"])
     description=(
         "Name must be unique (409). `config` is validated and stored with every default filled "
         "(422 naming the field). An optional `tle` starts the TLE history; a TLE whose "
-        "catalogue number differs from `norad_id` is accepted with a warning. Role: admin."
+        "catalogue number differs from `norad_id` is accepted with a warning. Instead of "
+        "`tle`, `omm` gives CCSDS OMM records (CelesTrak GP JSON: an object or a list); a raw "
+        "OMM body (`application/xml`, or KVN as `text/plain`) registers the spacecraft under "
+        "its `OBJECT_NAME` (or `?name=`) and `NORAD_CAT_ID`. Role: admin."
     ),
-    responses=problem_responses(401, 403, 409, 422),
+    responses=problem_responses(401, 403, 409, 415, 422),
+    openapi_extra=_ORBIT_BODY_DOC("SpacecraftCreate"),
 )
 def create_spacecraft(
-    body: SpacecraftCreate, session: SessionDep, settings: SettingsDep, _: Admin
+    session: SessionDep,
+    settings: SettingsDep,
+    _: Admin,
+    raw: OrbitBody = Depends(orbit_body),
+    name: str | None = Query(None, min_length=1, max_length=200, description="raw OMM only"),
 ) -> SpacecraftOut:
+    sets: list[Tle]
+    if raw.json is not None:
+        body = validated(SpacecraftCreate, raw.json)
+        sets = list(orbits.omm_from_json(body.omm)) if body.omm is not None else []
+        sc_name, norad_id, config, tle = body.name, body.norad_id, body.config, body.tle
+    else:
+        assert raw.omm is not None
+        sets = list(raw.omm)
+        sc_name = name or sets[0].name or ""
+        if not sc_name:
+            raise InvalidInputError(
+                "the OMM has no OBJECT_NAME: give ?name=",
+                errors=[{"field": "body.OBJECT_NAME", "message": "missing"}],
+            )
+        norad_id, config, tle = sets[0].norad_id, None, None
     v = svc.create(
         session,
-        name=body.name,
-        norad_id=body.norad_id,
-        config=body.config,
-        tle=body.tle,
+        name=sc_name,
+        norad_id=norad_id,
+        config=config,
+        tle=tle,
         default_sensor_range_nT=settings.sensor_range_nT,
+        element_sets=sets,
     )
     return SpacecraftOut.of(v)
 
@@ -118,24 +160,51 @@ def patch_spacecraft(
 @router.post(
     "/{spacecraft_id}/tles",
     status_code=status.HTTP_201_CREATED,
-    response_model=TleOut,
-    summary="Add a TLE to the history",
+    summary="Add a TLE or OMM to the history",
     description=(
         "Checked with sgp4 (422 on a malformed TLE or a bad checksum). Every TLE is kept; "
-        "posting one already stored answers 200 with the stored record. Role: operator."
+        'posting one already stored answers 200 with the stored record. `{"omm": ...}` '
+        "(CelesTrak GP JSON) or a raw OMM body (`application/xml`, KVN as `text/plain`) adds "
+        "OMM element sets; a list or a multi-record OMM answers a list. Role: operator."
     ),
+    response_model=TleOut | list[TleOut],
     responses={
-        200: {"description": "identical TLE already stored", "model": TleOut},
-        **problem_responses(401, 403, 404, 422),
+        200: {"description": "identical element set(s) already stored", "model": TleOut},
+        **problem_responses(401, 403, 404, 415, 422),
     },
+    openapi_extra=_ORBIT_BODY_DOC("TleIn"),
 )
 def add_tle(
-    spacecraft_id: int, body: TleIn, session: SessionDep, response: Response, _: Operator
-) -> TleOut:
-    rec, created, warnings = svc.add_tle(session, spacecraft_id, body.tle)
-    if not created:
+    spacecraft_id: int,
+    session: SessionDep,
+    response: Response,
+    _: Operator,
+    raw: OrbitBody = Depends(orbit_body),
+) -> TleOut | list[TleOut]:
+    many = True
+    if raw.json is not None:
+        body = validated(TleIn, raw.json)
+        if (body.tle is None) == (body.omm is None):
+            raise InvalidInputError(
+                "give exactly one of tle and omm",
+                errors=[{"field": "tle", "message": "give exactly one of tle and omm"}],
+            )
+        if body.tle is not None:
+            rec, created, warnings = svc.add_tle(session, spacecraft_id, body.tle)
+            if not created:
+                response.status_code = status.HTTP_200_OK
+            return TleOut.of(rec, warnings)
+        many = isinstance(body.omm, list)
+        sets: list[Tle] = list(orbits.omm_from_json(body.omm))
+    else:
+        assert raw.omm is not None
+        sets = list(raw.omm)
+        many = len(sets) > 1
+    added, warnings = svc.add_element_sets(session, spacecraft_id, sets)
+    if not any(created for _, created in added):
         response.status_code = status.HTTP_200_OK
-    return TleOut.of(rec, warnings)
+    out = [TleOut.of(rec, warnings) for rec, _ in added]
+    return out if many else out[0]
 
 
 @router.get(
