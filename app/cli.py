@@ -57,6 +57,13 @@ def _build_parser() -> argparse.ArgumentParser:
     e.add_argument("--json", action="store_true", help="print the result as JSON on the last line")
     e.add_argument("--quiet", action="store_true", help="no progress output on stderr")
 
+    x = sub.add_parser("export", help="write corrected samples to a CSV, JSON, Parquet or CDF file")
+    x.add_argument("--spacecraft", required=True, metavar="NAME")
+    x.add_argument("--from", dest="from_", default=None, metavar="T", help="ISO 8601 or Unix s")
+    x.add_argument("--to", default=None, metavar="T", help="ISO 8601 or Unix seconds")
+    x.add_argument("--format", required=True, choices=["csv", "json", "parquet", "cdf"])
+    x.add_argument("--out", required=True, metavar="FILE")
+
     m = sub.add_parser("simulate", help="write synthetic telemetry (CSV + TLE + truth JSON)")
     m.add_argument("--out", required=True, metavar="DIR")
     m.add_argument("--hours", type=float, default=24.0)
@@ -119,6 +126,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         from app.offline import estimate_command
 
         return estimate_command(args)
+    if cmd == "export":
+        from app.products.export_cli import export_command
+
+        return export_command(args)
     if cmd == "simulate":
         from app.offline import simulate_command
 

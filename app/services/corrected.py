@@ -386,8 +386,17 @@ def _load(factory: sessionmaker[Session], spacecraft_id: int, pass_id: int) -> T
 def _chunks(
     factory: sessionmaker[Session], plan: CorrectionPlan
 ) -> Iterator[tuple[FloatArray, FloatArray]]:
-    """(time, corrected) chunk by chunk, pass by pass. The next pass is read and decoded in a
-    helper thread while this one is corrected and formatted: at most two passes in memory."""
+    """(time, corrected) chunk by chunk (:func:`iter_chunks`)."""
+    for t, _raw, corr, _mode in iter_chunks(factory, plan):
+        yield t, corr
+
+
+def iter_chunks(
+    factory: sessionmaker[Session], plan: CorrectionPlan, chunk_samples: int = CHUNK_SAMPLES
+) -> Iterator[tuple[FloatArray, FloatArray, FloatArray, NDArray[np.str_]]]:
+    """(time, raw, corrected, mode) chunk by chunk, pass by pass. The next pass is read and
+    decoded in a helper thread while this one is corrected and formatted: at most two passes
+    in memory."""
     if not plan.passes:
         return
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="corrected-read") as pool:
@@ -401,10 +410,10 @@ def _chunks(
             if idx.size == 0:
                 continue
             a, z = int(idx[0]), int(idx[-1]) + 1  # increasing times: the kept part is a slice
-            for lo in range(a, z, CHUNK_SAMPLES):
-                hi = min(lo + CHUNK_SAMPLES, z)
-                t = tm.time_unix[lo:hi]
-                yield t, plan.correct(t, tm.b_nT[lo:hi], tm.mode[lo:hi])
+            for lo in range(a, z, chunk_samples):
+                hi = min(lo + chunk_samples, z)
+                t, raw, mode = tm.time_unix[lo:hi], tm.b_nT[lo:hi], tm.mode[lo:hi]
+                yield t, raw, plan.correct(t, raw, mode), mode
             del tm
 
 

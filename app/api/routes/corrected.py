@@ -10,6 +10,7 @@ from fastapi.responses import StreamingResponse
 from app.api.deps import SessionDep, SessionFactoryDep, Viewer
 from app.api.params import parse_time
 from app.api.problems import problem_responses
+from app.products import http as products
 from app.services import corrected as svc
 from calib_core.timeutil import unix_to_iso
 
@@ -36,6 +37,9 @@ _CSV_EXAMPLE = (
         "names the estimates applied and `X-Magbias-Uncorrected` the uncorrected intervals "
         "per axis (`x START/END; earth:y START/END`, or `none`); the JSON form has them as "
         "`estimate_ids` and `uncorrected` next to the columns `time`, `bx`, `by`, `bz`. "
+        "`format=parquet` (pyarrow) and `format=cdf` (ISTP attributes, Epoch TT2000) carry the "
+        "raw and corrected vectors and the applied estimates' ids, methods and validity "
+        "(docs/formats.md). "
         "Role: viewer."
     ),
     response_class=StreamingResponse,
@@ -54,6 +58,8 @@ _CSV_EXAMPLE = (
                         "bz": [24401.402],
                     }
                 },
+                "application/vnd.apache.parquet": {},
+                "application/x-cdf": {},
             }
         },
         **problem_responses(401, 404, 422),
@@ -66,11 +72,14 @@ def corrected_samples(
     _: Viewer,
     from_: Annotated[str | None, Query(alias="from", description="ISO 8601 or Unix s")] = None,
     to: Annotated[str | None, Query(description="ISO 8601 or Unix seconds")] = None,
-    format: Annotated[Literal["csv", "json"], Query(description="csv or json")] = "csv",
+    format: Annotated[
+        Literal["csv", "json", "parquet", "cdf"], Query(description="csv, json, parquet or cdf")
+    ] = "csv",
 ) -> StreamingResponse:
     plan = svc.plan_correction(
         session, spacecraft_id, parse_time(from_, "from"), parse_time(to, "to")
     )
+    meta = products.meta_for(session, plan) if format in ("parquet", "cdf") else None
     session.close()
     ids = ",".join(str(i) for i in plan.applied_ids) or "none"
     headers = {
@@ -78,8 +87,17 @@ def corrected_samples(
         "X-Magbias-Uncorrected": svc.uncorrected_header(plan),
         "Cache-Control": "no-store",
     }
+    if meta is not None:
+        fmt: products.ProductFormat = "parquet" if format == "parquet" else "cdf"
+        name = f"{meta.spacecraft_name}_corrected{products.SUFFIXES[fmt]}"
+        headers["Content-Disposition"] = f'attachment; filename="{name}"'
+        return StreamingResponse(
+            products.stream_product(fmt, factory, plan, meta),
+            media_type=products.MEDIA_TYPES[fmt],
+            headers=headers,
+        )
     if format == "json":
-        meta = {
+        meta_json = {
             "spacecraft_id": spacecraft_id,
             "from": None if from_ is None else unix_to_iso(plan.from_unix),
             "to": None if to is None else unix_to_iso(plan.to_unix),
@@ -89,7 +107,7 @@ def corrected_samples(
             "uncorrected": plan.uncorrected,
         }
         return StreamingResponse(
-            svc.iter_corrected_json(factory, plan, meta),
+            svc.iter_corrected_json(factory, plan, meta_json),
             media_type="application/json",
             headers=headers,
         )

@@ -1,0 +1,67 @@
+"""``magbias export``: the corrected samples of a spacecraft from the database to a file."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from sqlalchemy import select
+
+from app.api.params import parse_time
+from app.db.models import Spacecraft
+from app.services import corrected as corr
+from app.services.errors import ServiceError
+
+from .http import meta_for, write_product
+
+
+def export_command(args: argparse.Namespace) -> int:
+    from app.db.session import make_engine, make_sessionmaker
+    from app.settings import get_settings
+
+    engine = make_engine(get_settings().database_url)
+    factory = make_sessionmaker(engine)
+    out = Path(args.out)
+    try:
+        with factory() as s:
+            sc_id = s.execute(
+                select(Spacecraft.id).where(Spacecraft.name == args.spacecraft)
+            ).scalar_one_or_none()
+            if sc_id is None:
+                print(f"magbias export: no spacecraft named {args.spacecraft!r}", file=sys.stderr)
+                return 2
+            plan = corr.plan_correction(
+                s, sc_id, parse_time(args.from_, "from"), parse_time(args.to, "to")
+            )
+            meta = meta_for(s, plan)
+        if args.format in ("parquet", "cdf"):
+            n = write_product(args.format, out, factory, plan, meta)
+        else:
+            doc = {
+                "spacecraft_id": sc_id,
+                "frame": "magnetometer",
+                "unit": "nT",
+                "estimate_ids": plan.applied_ids,
+                "uncorrected": plan.uncorrected,
+            }
+            parts = (
+                corr.iter_corrected_csv(factory, plan)
+                if args.format == "csv"
+                else corr.iter_corrected_json(factory, plan, doc)
+            )
+            with out.open("wb") as f:
+                for block in parts:
+                    f.write(block)
+            n = -1  # streamed text: reported in bytes
+    except (ServiceError, ValueError, OSError) as exc:
+        print(f"magbias export: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        engine.dispose()
+    ids = ",".join(map(str, plan.applied_ids)) or "none"
+    what = f"{n} samples" if n >= 0 else f"{out.stat().st_size} bytes"
+    print(f"wrote {what} to {out} (estimates applied: {ids})", file=sys.stderr)
+    print(json.dumps({"out": str(out), "format": args.format, "estimate_ids": plan.applied_ids}))
+    return 0

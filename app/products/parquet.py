@@ -1,0 +1,83 @@
+"""Apache Parquet product (pyarrow): one row per sample, row groups written as they fill.
+
+Columns: ``time`` (timestamp[ns, UTC]), ``mode`` (dictionary-encoded string), ``bx_raw``,
+``by_raw``, ``bz_raw`` and ``bx``, ``by``, ``bz`` (corrected), float64 nT in the magnetometer
+frame. The schema metadata key ``magbias`` holds the product description (JSON: spacecraft,
+span, the applied estimates with method and validity, uncorrected intervals); each field has
+``unit`` and ``description`` metadata.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from .common import Chunk, ProductMeta, unix_to_ns
+
+#: rows per row group (about 7 MB of columns); memory stays below two of them
+ROW_GROUP_ROWS = 131_072
+
+_AXES = ("x", "y", "z")
+
+
+def _schema(meta: ProductMeta) -> pa.Schema:
+    def vec(name: str, what: str) -> pa.Field:
+        return pa.field(
+            name,
+            pa.float64(),
+            metadata={"unit": "nT", "description": what, "frame": "magnetometer"},
+        )
+
+    fields = [
+        pa.field("time", pa.timestamp("ns", tz="UTC"), metadata={"description": "sample time"}),
+        pa.field(
+            "mode",
+            pa.dictionary(pa.int32(), pa.string()),
+            metadata={"description": "attitude mode"},
+        ),
+        *(vec(f"b{a}_raw", f"raw field, {a} axis") for a in _AXES),
+        *(vec(f"b{a}", f"corrected field (raw - bias), {a} axis") for a in _AXES),
+    ]
+    doc: dict[str, Any] = {"format": "magbias-corrected/1", **asdict(meta)}
+    return pa.schema(fields, metadata={"magbias": json.dumps(doc)})
+
+
+def _table(schema: pa.Schema, parts: list[Chunk]) -> pa.Table:
+    t = np.concatenate([p[0] for p in parts])
+    raw = np.concatenate([p[1] for p in parts])
+    corr = np.concatenate([p[2] for p in parts])
+    mode = np.concatenate([p[3] for p in parts]).astype(str)
+    cols: list[pa.Array] = [
+        pa.array(unix_to_ns(t), type=pa.int64()).cast(pa.timestamp("ns", tz="UTC")),
+        pa.array(mode, type=pa.string()).dictionary_encode(),
+        *(pa.array(raw[:, k]) for k in range(3)),
+        *(pa.array(corr[:, k]) for k in range(3)),
+    ]
+    return pa.Table.from_arrays(cols, schema=schema)
+
+
+def write_parquet(path: Path, chunks: Iterable[Chunk], meta: ProductMeta) -> int:
+    """Write the product to ``path`` (zstd-compressed); returns the number of samples."""
+    schema = _schema(meta)
+    total = 0
+    with pq.ParquetWriter(path, schema, compression="zstd") as writer:
+        buf: list[Chunk] = []
+        rows = 0
+        for chunk in chunks:
+            buf.append(chunk)
+            rows += chunk[0].shape[0]
+            if rows >= ROW_GROUP_ROWS:
+                writer.write_table(_table(schema, buf), row_group_size=rows)
+                total += rows
+                buf, rows = [], 0
+        if rows or total == 0:
+            writer.write_table(_table(schema, buf) if buf else schema.empty_table())
+            total += rows
+    return total
