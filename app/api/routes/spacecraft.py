@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from fastapi import APIRouter, Body, Depends, Query, Response, status
+from pydantic import BaseModel
 
 from app.api.deps import Admin, Operator, PageDep, SessionDep, SettingsDep, Viewer
 from app.api.orbit_body import OrbitBody, orbit_body, validated
@@ -24,15 +25,28 @@ from calib_core.tle import Tle
 router = APIRouter(prefix="/spacecraft", tags=["spacecraft"])
 
 
-def _ORBIT_BODY_DOC(schema: str) -> dict[str, Any]:
-    ref = {"$ref": f"#/components/schemas/{schema}"}
+_TLE_OUT_EXAMPLE = TleOut.model_json_schema()["examples"][0]
+
+
+def _orbit_body_doc(model: type[BaseModel]) -> dict[str, Any]:
+    """The request body of the routes that also take a raw OMM (read by ``orbit_body``)."""
+    schema = model.model_json_schema()
+    example = schema.get("examples", [{}])[0]
     return {
         "requestBody": {
             "required": True,
             "content": {
-                "application/json": {"schema": ref},
-                "application/xml": {"schema": {"type": "string", "description": "CCSDS OMM XML"}},
-                "text/plain": {"schema": {"type": "string", "description": "CCSDS OMM KVN"}},
+                "application/json": {"schema": schema, "example": example},
+                "application/xml": {
+                    "schema": {"type": "string", "description": "CCSDS OMM (NDM/XML)"},
+                    "example": "<ndm><omm>...<segment><metadata>...</metadata><data>"
+                    "<meanElements>...</meanElements><tleParameters>...</tleParameters>"
+                    "</data></segment>...</omm></ndm>",
+                },
+                "text/plain": {
+                    "schema": {"type": "string", "description": "CCSDS OMM (KVN)"},
+                    "example": "CCSDS_OMM_VERS = 2.0\nOBJECT_NAME = ISS (ZARYA)\n...",
+                },
             },
         }
     }
@@ -52,7 +66,7 @@ def _ORBIT_BODY_DOC(schema: str) -> dict[str, Any]:
         "its `OBJECT_NAME` (or `?name=`) and `NORAD_CAT_ID`. Role: admin."
     ),
     responses=problem_responses(401, 403, 409, 415, 422),
-    openapi_extra=_ORBIT_BODY_DOC("SpacecraftCreate"),
+    openapi_extra=_orbit_body_doc(SpacecraftCreate),
 )
 def create_spacecraft(
     session: SessionDep,
@@ -169,10 +183,14 @@ def patch_spacecraft(
     ),
     response_model=TleOut | list[TleOut],
     responses={
+        201: {
+            "description": "the element set added (a list for a list or multi-record OMM)",
+            "content": {"application/json": {"example": _TLE_OUT_EXAMPLE}},
+        },
         200: {"description": "identical element set(s) already stored", "model": TleOut},
         **problem_responses(401, 403, 404, 415, 422),
     },
-    openapi_extra=_ORBIT_BODY_DOC("TleIn"),
+    openapi_extra=_orbit_body_doc(TleIn),
 )
 def add_tle(
     spacecraft_id: int,
