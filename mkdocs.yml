@@ -25,6 +25,7 @@ nav:
   - Methods: methods.md
   - Method derivations: methods_derivations.md
   - Telemetry format: telemetry.md
+  - Data formats: formats.md
   - HTTP reference: http.md
   - Command line: cli.md
   - Configuration: configuration.md

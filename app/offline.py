@@ -21,7 +21,7 @@ from calib_core import (
     estimate,
     estimate_all,
     iso_to_unix,
-    parse_tle_text,
+    parse_orbit_text,
 )
 
 
@@ -139,7 +139,7 @@ def estimate_command(args: argparse.Namespace) -> int:
         cfg_model = _load_config(args.config)
         method = args.method or cfg_model.estimation.method
         try:
-            tles = parse_tle_text(Path(args.tle).read_text())
+            tles = parse_orbit_text(Path(args.tle).read_text())
         except OSError as exc:
             return _fail(f"cannot read TLE file: {exc}")
         say(f"{len(tles)} element set(s) from {args.tle}")

@@ -24,6 +24,7 @@ from .context import EstimationInputError
 from .ephemeris import make_tle, propagate, raan_for_ltan_deg, sun_synchronous_inclination_deg
 from .estimate import Comparison, applicable_methods, estimate, estimate_all
 from .igrf import dipole_axis_ecef, igrf_ecef, igrf_spherical, igrf_teme
+from .omm import OmmElements, OmmError, parse_omm_records, parse_omm_text, parse_orbit_text
 from .result import BiasPolynomial, EstimateResult, ModeBias
 from .simulate import (
     ScheduleBlock,
@@ -62,6 +63,8 @@ __all__ = [
     "EstimationInputError",
     "EstimationSettings",
     "ModeBias",
+    "OmmElements",
+    "OmmError",
     "OrbitGeometryConfig",
     "ScheduleBlock",
     "SensorSettings",
@@ -83,6 +86,9 @@ __all__ = [
     "make_tle",
     "mount_matrix",
     "parse_omm",
+    "parse_omm_records",
+    "parse_omm_text",
+    "parse_orbit_text",
     "parse_tle",
     "parse_tle_text",
     "propagate",
