@@ -15,6 +15,7 @@ from app import __version__
 from app.api import problems
 from app.api.middleware import RequestContextMiddleware
 from app.api.routes import bias, corrected, estimations, health, jobs, keys, passes, spacecraft
+from app.api.routes.oploop import install as install_oploop
 from app.db.migrate import head_revision
 from app.db.session import make_engine, make_sessionmaker
 from app.settings import Settings, get_settings
@@ -88,6 +89,7 @@ def create_app(
     app.include_router(keys.router, prefix=API_PREFIX)
     for r in (estimations.router, jobs.router, bias.router, corrected.router):
         app.include_router(r, prefix=API_PREFIX)
+    install_oploop(app, API_PREFIX)
     install_ui(app)
     _problem_validation_schema(app)
     return app

@@ -131,5 +131,5 @@ class ApiKey(Base):
     revoked_at: Mapped[dt.datetime | None] = mapped_column(UtcDateTime(), nullable=True)
 
 
-# the job queue and estimate tables live in their own module, on the same metadata
-from . import jobs_models  # noqa: E402, F401
+# the job queue, estimate and operator-loop tables live in their own modules, same metadata
+from . import jobs_models, oploop_models  # noqa: E402, F401

@@ -120,5 +120,7 @@ def run_estimation(ctx: TaskContext) -> StoreFn:
     return store_one
 
 
+from .webhook_task import run_webhook  # noqa: E402
+
 #: job kind -> task
-TASKS: dict[str, Task] = {"estimation": run_estimation}
+TASKS: dict[str, Task] = {"estimation": run_estimation, "webhook": run_webhook}

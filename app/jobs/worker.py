@@ -28,6 +28,7 @@ import tenacity
 from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
+from app.services import events
 from app.settings import Settings
 
 from . import queue
@@ -174,8 +175,9 @@ class Worker:
         if job.attempt > job.max_attempts:
             # its worker died during the last attempt allowed
             note = f"{job.previous_error or 'lease expired'}; no attempt left"
-            queue.fail(self.factory, job, note, retryable=True, strategy=self.strategy)
+            decision = queue.fail(self.factory, job, note, retryable=True, strategy=self.strategy)
             _log.error("job dead: %s", note, extra=self._extra(job))
+            self._report(job, decision, note)
             return
         task = self.tasks.get(job.kind)
         if task is None:
@@ -277,6 +279,23 @@ class Worker:
             _log.warning("job failure dropped: lease lost: %s", error, extra=extra)
         else:
             _log.error("job %s: %s", decision, error, extra={**extra, "trace": trace[-4000:]})
+            self._report(job, decision, error)
+
+    def _report(self, job: queue.ClaimedJob, decision: str | None, error: str) -> None:
+        """The ``job.failed`` / ``job.dead`` event (app.services.events)."""
+        if decision is None:
+            return
+        try:
+            events.job_ended_badly(
+                self.factory,
+                job_id=job.id,
+                kind=job.kind,
+                spacecraft_id=job.spacecraft_id,
+                state=decision,
+                error=error,
+            )
+        except Exception as exc:  # the job's outcome is recorded; the event is best effort
+            _log.warning("job event not recorded: %s", exc, extra=self._extra(job))
 
 
 def run_worker_process(once: bool = False) -> int:

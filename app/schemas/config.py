@@ -79,6 +79,17 @@ class EstimationSettings(BaseModel):
     )
     schedule: str = Field("0 2 * * *", description="cron expression (UTC) of the recalibration")
     lookback_days: float = Field(3, gt=0, le=366)
+    webhook_events: list[str] = Field(
+        default_factory=list,
+        description="event types of this spacecraft sent to webhooks (empty: every type)",
+    )
+
+    @field_validator("webhook_events")
+    @classmethod
+    def _event_types(cls, v: list[str]) -> list[str]:
+        from app.services.event_types import check_event_types
+
+        return check_event_types(v)
 
     @field_validator("schedule")
     @classmethod
@@ -86,6 +97,16 @@ class EstimationSettings(BaseModel):
         if not croniter.is_valid(v):
             raise ValueError(f"schedule {v!r} is not a valid 5-field cron expression")
         return v
+
+
+class SensorSettings(BaseModel):
+    """The uplink export: counts = round(bias_nT * counts_per_nT); no uplink beyond the limit."""
+
+    model_config = ConfigDict(extra="forbid")
+    counts_per_nT: float | None = Field(None, gt=0, description="sensor counts per nT")
+    bias_limit_nT: float | None = Field(
+        None, gt=0, description="largest |bias| component an approval accepts (nT)"
+    )
 
 
 class SpacecraftConfig(BaseModel):
@@ -99,6 +120,7 @@ class SpacecraftConfig(BaseModel):
     )
     sensor_range_nT: float = Field(100_000.0, gt=0)
     estimation: EstimationSettings = Field(default_factory=EstimationSettings)
+    sensor: SensorSettings = Field(default_factory=SensorSettings)
 
     @field_validator("mount")
     @classmethod

@@ -36,6 +36,7 @@ from app.jobs import queue
 from calib_core.result import EstimateResult
 from calib_core.timeutil import unix_to_iso
 
+from . import events
 from . import spacecraft as sc_svc
 from .errors import InvalidInputError, NotFoundError
 
@@ -247,6 +248,7 @@ def store_estimates(
         session.add(row)
         session.flush()
         rows.append(row)
+    events.estimates_stored(session, spacecraft_id, rows)
     return rows
 
 

@@ -1,0 +1,129 @@
+"""Events (interfaces.md, "Event types"): one table is the source of the webhook deliveries
+and of the server-sent event stream, so both work across processes.
+
+``emit`` adds the event and, in the same transaction, one ``webhook`` job per active webhook
+subscribed to its type (not committed: the caller commits, so an event exists exactly when
+what it reports does). A spacecraft's ``estimation.webhook_events``, when not empty, limits
+the types of that spacecraft sent to webhooks; the stream always carries every type.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from collections.abc import Collection
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from app.db.jobs_models import Estimate
+from app.db.models import Spacecraft, utcnow
+from app.db.oploop_models import Event
+from calib_core.timeutil import unix_to_iso
+
+from .event_types import EVENT_TYPES
+
+
+def emit(
+    session: Session,
+    type_: str,
+    data: dict[str, Any],
+    *,
+    spacecraft_id: int | None = None,
+    now: dt.datetime | None = None,
+) -> Event:
+    """Add an event (flushed, not committed) and enqueue its webhook deliveries."""
+    from . import webhooks
+
+    if type_ not in EVENT_TYPES:
+        raise ValueError(f"unknown event type {type_!r}")
+    ev = Event(
+        type=type_,
+        spacecraft_id=spacecraft_id,
+        data={**data, "spacecraft_id": spacecraft_id},
+        created_at=now or utcnow(),
+    )
+    session.add(ev)
+    session.flush()
+    if _spacecraft_sends(session, spacecraft_id, type_):
+        webhooks.enqueue_deliveries(session, ev)
+    return ev
+
+
+def _spacecraft_sends(session: Session, spacecraft_id: int | None, type_: str) -> bool:
+    if spacecraft_id is None:
+        return True
+    sc = session.get(Spacecraft, spacecraft_id)
+    wanted = ((sc.config or {}).get("estimation") or {}).get("webhook_events") if sc else None
+    return not wanted or type_ in wanted
+
+
+def payload(ev: Event) -> dict[str, Any]:
+    """The Standard Webhooks payload (also the SSE ``data``): type, timestamp, data."""
+    return {
+        "type": ev.type,
+        "timestamp": unix_to_iso(ev.created_at.timestamp()),
+        "data": {**ev.data, "event_id": ev.id},
+    }
+
+
+def since(
+    session: Session,
+    after_id: int,
+    *,
+    spacecraft_ids: Collection[int] | None = None,
+    types: Collection[str] | None = None,
+    limit: int = 500,
+) -> list[Event]:
+    """Events with id > after_id, oldest first (``spacecraft_ids``: only those spacecraft)."""
+    q = select(Event).where(Event.id > after_id)
+    if spacecraft_ids is not None:
+        q = q.where(Event.spacecraft_id.in_(list(spacecraft_ids)))
+    if types:
+        q = q.where(Event.type.in_(list(types)))
+    return list(session.execute(q.order_by(Event.id).limit(limit)).scalars())
+
+
+def last_id(session: Session) -> int:
+    ev = session.execute(select(Event.id).order_by(Event.id.desc()).limit(1)).scalar()
+    return int(ev or 0)
+
+
+def estimates_stored(session: Session, spacecraft_id: int, rows: Collection[Estimate]) -> None:
+    """``estimate.accepted`` for every accepted estimate, ``bias.jump`` for a flagged one."""
+    for e in rows:
+        if not e.accepted:
+            continue
+        base = {
+            "estimate_id": e.id,
+            "job_id": e.job_id,
+            "method": e.method,
+            "epoch": unix_to_iso(e.epoch_unix),
+            "bias_nT": e.bias_nT,
+            "sigma_nT": e.sigma_nT,
+            "valid_axes": e.valid_axes,
+        }
+        emit(session, "estimate.accepted", base, spacecraft_id=spacecraft_id)
+        if e.alert:
+            emit(
+                session, "bias.jump", {**base, "alert": e.alert_detail}, spacecraft_id=spacecraft_id
+            )
+
+
+def job_ended_badly(
+    factory: Any, *, job_id: int, kind: str, spacecraft_id: int | None, state: str, error: str
+) -> None:
+    """``job.failed`` / ``job.dead`` in a transaction of its own. Not for webhook deliveries:
+    a receiver that is down would otherwise be sent the news of its own failures."""
+    from app.db.session import write_session
+
+    if kind == "webhook" or state not in ("failed", "dead"):
+        return
+    with write_session(factory) as s:
+        emit(
+            s,
+            f"job.{state}",
+            {"job_id": job_id, "kind": kind, "error": error[:2000]},
+            spacecraft_id=spacecraft_id,
+        )
+        s.commit()
