@@ -81,6 +81,7 @@ def create_app(
     app.state.sessionmaker = make_sessionmaker(engine)
     app.state.head_revision = head_revision()
     problems.install(app)
+    install_oploop(app, API_PREFIX)
     app.add_middleware(RequestContextMiddleware)
     for prefix in ("", API_PREFIX):
         app.include_router(health.router, prefix=prefix, include_in_schema=prefix == API_PREFIX)
@@ -89,7 +90,6 @@ def create_app(
     app.include_router(keys.router, prefix=API_PREFIX)
     for r in (estimations.router, jobs.router, bias.router, corrected.router):
         app.include_router(r, prefix=API_PREFIX)
-    install_oploop(app, API_PREFIX)
     install_ui(app)
     _problem_validation_schema(app)
     return app

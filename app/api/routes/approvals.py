@@ -16,14 +16,56 @@ from app.services.errors import InvalidInputError
 
 router = APIRouter(prefix="/spacecraft/{spacecraft_id}/bias", tags=["approvals"])
 
+_APPROVAL = {
+    "id": 3,
+    "spacecraft_id": 1,
+    "estimate_id": 12,
+    "bias_nT": [999.9, -803.3, 600.3],
+    "sigma_nT": [0.2, 0.8, 0.3],
+    "counts": [2000, -1607, 1201],
+    "counts_per_nT": 2.0,
+    "rounding": "half away from zero",
+    "approved_by": {"key_id": 2, "name": "ops"},
+    "approved_at": "2026-03-21T08:00:00.000Z",
+    "uplinked": True,
+    "uplinked_at": "2026-03-21T09:10:00.000Z",
+    "uplinked_by": {"key_id": 2, "name": "ops"},
+    "effective": "2026-03-21T10:00:00.000Z",
+    "note": "CMD 4711",
+}
+_UPLINK = {
+    **_APPROVAL,
+    "approval_id": 3,
+    "estimate": {
+        "id": 12,
+        "job_id": 7,
+        "method": "orbit_geometry",
+        "epoch": "2026-03-21T00:00:00.000Z",
+        "valid_from": "2026-03-20T00:00:00.000Z",
+        "valid_to": "2026-03-21T00:00:00.000Z",
+        "valid_axes": [True, True, True],
+    },
+    "onboard_before_nT": [990.0, -800.0, 598.0],
+    "onboard_source": {"approval_id": 2},
+    "residual_nT": [9.9, -3.3, 2.3],
+    "residual_counts": [20, -7, 5],
+}
+
+
+def _ok(example: Any, code: int = 200) -> dict[int | str, dict[str, Any]]:
+    return {code: {"content": {"application/json": {"example": example}}}}
+
 
 class ApprovalIn(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{"estimate_id": 12}]})
     estimate_id: int = Field(description="the estimate to approve for uplink")
 
 
 class UplinkIn(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(
+        extra="forbid",
+        json_schema_extra={"examples": [{"effective": "2026-03-21T10:00:00Z", "note": "CMD 4711"}]},
+    )
     effective: str | float = Field(
         description="when the uplinked bias takes effect on board (ISO 8601 or Unix s, UTC)"
     )
@@ -40,7 +82,7 @@ class UplinkIn(BaseModel):
         "`sensor.bias_limit_nT`; 409 when the estimate is already approved. Counts are "
         "round(bias_nT * `sensor.counts_per_nT`), halves away from zero. Role: operator."
     ),
-    responses=problem_responses(401, 403, 404, 409, 422),
+    responses={**_ok(_APPROVAL, 201), **problem_responses(401, 403, 404, 409, 422)},
 )
 def create_approval(
     spacecraft_id: int, body: ApprovalIn, session: SessionDep, principal: Operator
@@ -53,7 +95,7 @@ def create_approval(
     "/approvals",
     summary="Approvals",
     description="Newest first, uplinked or not. Role: viewer.",
-    responses=problem_responses(401, 404),
+    responses={**_ok([_APPROVAL]), **problem_responses(401, 404)},
 )
 def list_approvals(spacecraft_id: int, session: SessionDep, _: Viewer) -> list[dict[str, Any]]:
     return [svc.view(session, a) for a in svc.list_for(session, spacecraft_id)]
@@ -63,7 +105,16 @@ def list_approvals(spacecraft_id: int, session: SessionDep, _: Viewer) -> list[d
     "/approvals/check",
     summary="Check an estimate before approving it",
     description="The reasons an approval would be refused (empty: it would be accepted).",
-    responses=problem_responses(401, 404, 422),
+    responses={
+        **_ok(
+            {
+                "estimate_id": 12,
+                "approvable": False,
+                "refusals": [{"field": "estimate.bias_nT.y", "message": "axis y is not valid"}],
+            }
+        ),
+        **problem_responses(401, 404, 422),
+    },
 )
 def check_approval(
     spacecraft_id: int,
@@ -78,7 +129,7 @@ def check_approval(
 @router.get(
     "/approvals/{approval_id}",
     summary="An approval",
-    responses=problem_responses(401, 404),
+    responses={**_ok(_APPROVAL), **problem_responses(401, 404)},
 )
 def get_approval(
     spacecraft_id: int, approval_id: int, session: SessionDep, _: Viewer
@@ -94,7 +145,7 @@ def get_approval(
         "on the recorded uplinks supply the on-board bias where telemetry has no `ob_*`. 409 "
         "when already recorded. Role: operator."
     ),
-    responses=problem_responses(401, 403, 404, 409, 422),
+    responses={**_ok(_APPROVAL), **problem_responses(401, 403, 404, 409, 422)},
 )
 def record_uplink(
     spacecraft_id: int, approval_id: int, body: UplinkIn, session: SessionDep, principal: Operator
@@ -120,7 +171,18 @@ def record_uplink(
         "latest approval. JSON, or CSV (one row per axis) with `format=csv`. Role: viewer."
     ),
     responses={
-        200: {"content": {"application/json": {}, "text/csv": {}}},
+        200: {
+            "content": {
+                "application/json": {"example": _UPLINK},
+                "text/csv": {
+                    "example": "approval_id,estimate_id,method,epoch,axis,bias_nT,sigma_nT,"
+                    "counts,counts_per_nT,rounding,onboard_before_nT,residual_nT,approved_by,"
+                    "approved_at,effective\n3,12,orbit_geometry,2026-03-21T00:00:00.000Z,x,"
+                    "999.9,0.2,2000,2.0,half away from zero,990.0,9.9,ops,"
+                    "2026-03-21T08:00:00.000Z,2026-03-21T10:00:00.000Z\n"
+                },
+            }
+        },
         **problem_responses(401, 404, 422),
     },
 )

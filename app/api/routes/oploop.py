@@ -1,13 +1,18 @@
-"""The operator's loop routers (approvals, webhooks, events, audit) and the audit hook, added
+"""The operator's loop routers (approvals, audit, webhooks, events) and the audit hook, added
 to the app in one call."""
 
 from __future__ import annotations
 
 from fastapi import FastAPI
 
-from . import approvals
+from app.api.audit_hook import AuditMiddleware
+
+from . import approvals, audit, events, webhooks
 
 
 def install(app: FastAPI, prefix: str) -> None:
-    for r in (approvals.router,):
+    """Call before the request-context middleware is added (the hook runs inside it and
+    reads its request id)."""
+    app.add_middleware(AuditMiddleware)
+    for r in (approvals.router, audit.router, webhooks.router, events.router):
         app.include_router(r, prefix=prefix)
