@@ -88,7 +88,7 @@ async def stream_events(
 
     async def gen() -> AsyncIterator[bytes]:
         nonlocal cursor
-        yield b"retry: 2000\n\n"
+        yield b": connected\n\n"  # a comment: headers and a first byte at once
         quiet_since = time.monotonic()
         while not await request.is_disconnected():
             rows = await run_in_threadpool(_fetch, factory, cursor, scope, wanted)
