@@ -38,6 +38,9 @@ def _build_parser() -> argparse.ArgumentParser:
     akc = aks.add_parser("create", help="create a key; prints it alone on the last line")
     akc.add_argument("--name", required=True)
     akc.add_argument("--role", required=True, choices=["viewer", "operator", "admin"])
+    akc.add_argument(
+        "--spacecraft", action="append", metavar="NAME", help="limit the key to it (repeatable)"
+    )
 
     e = sub.add_parser("estimate", help="offline bias estimation from CSV passes (no database)")
     e.add_argument("passes", nargs="+", metavar="PASS.csv")
@@ -109,7 +112,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if cmd == "apikey":
         from app.services.auth import create_api_key_cli
 
-        return create_api_key_cli(name=args.name, role=args.role)
+        return create_api_key_cli(name=args.name, role=args.role, spacecraft=args.spacecraft)
     if cmd == "estimate":
         from app.offline import estimate_command
 

@@ -11,6 +11,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.db.session import write_session
+from app.services import scopes
 from app.services.auth import Principal, authenticate, require
 from app.settings import Settings
 
@@ -60,6 +61,7 @@ def current_principal(
     with get_sessionmaker(request)() as session:
         principal = authenticate(session, creds.credentials if creds else None)
     request.state.principal = principal
+    scopes.check_path(principal, request.path_params)
     return principal
 
 

@@ -242,6 +242,9 @@ class KeyCreate(BaseModel):
     )
     name: str = Field(min_length=1, max_length=200)
     role: Role
+    spacecraft: list[str] | None = Field(
+        None, description="limit the key to these spacecraft (names); others are 404 to it"
+    )
 
 
 class KeyOut(BaseModel):
@@ -265,6 +268,7 @@ class KeyOut(BaseModel):
     prefix: str
     created_at: str
     revoked_at: str | None
+    spacecraft: list[str] | None = None
 
     @staticmethod
     def of(k: ApiKey) -> KeyOut:

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import datetime as dt
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
@@ -372,10 +372,13 @@ def list_jobs(
     status: str | None = None,
     limit: int = 100,
     offset: int = 0,
+    only: Collection[int] | None = None,
 ) -> tuple[list[Job], int]:
     """Jobs, newest first, filtered by spacecraft and by API status (``failed`` includes dead
-    jobs), and the total count."""
+    jobs), and the total count. ``only``: jobs of these spacecraft only."""
     q = select(Job)
+    if only is not None:
+        q = q.where(Job.spacecraft_id.in_(list(only)))
     if spacecraft_id is not None:
         q = q.where(Job.spacecraft_id == spacecraft_id)
     if status is not None:

@@ -11,6 +11,7 @@ import datetime as dt
 import hashlib
 import os
 import secrets
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,7 +19,9 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from app.db.models import ApiKey, utcnow
+from app.db.oploop_models import KeySpacecraft
 
+from . import scopes
 from .errors import ForbiddenError, InvalidInputError, NotFoundError, UnauthorizedError
 
 KEY_PREFIX = "mbk_"
@@ -35,6 +38,8 @@ class Principal:
     key_id: int
     name: str
     role: str
+    #: the spacecraft the key is limited to (app.services.scopes); None: the whole fleet
+    spacecraft_ids: frozenset[int] | None = None
 
     def allows(self, role: str) -> bool:
         return _RANK[self.role] >= _RANK[role]
@@ -48,8 +53,11 @@ def generate_key() -> str:
     return KEY_PREFIX + secrets.token_urlsafe(32)
 
 
-def create_key(session: Session, *, name: str, role: str) -> tuple[ApiKey, str]:
-    """Store a new key; returns the record and the key (shown once, never stored)."""
+def create_key(
+    session: Session, *, name: str, role: str, spacecraft: Sequence[str] | None = None
+) -> tuple[ApiKey, str]:
+    """Store a new key; returns the record and the key (shown once, never stored).
+    ``spacecraft``: names the key is limited to (app.services.scopes)."""
     if role not in _RANK:
         raise InvalidInputError(
             f"unknown role {role!r}; use one of {list(ROLES)}",
@@ -60,9 +68,12 @@ def create_key(session: Session, *, name: str, role: str) -> tuple[ApiKey, str]:
         raise InvalidInputError(
             "key name must not be empty", errors=[{"field": "name", "message": "empty"}]
         )
+    limited = scopes.resolve_names(session, spacecraft, role) if spacecraft is not None else []
     key = generate_key()
     rec = ApiKey(name=name, role=role, prefix=key[:10], key_sha256=hash_key(key))
     session.add(rec)
+    session.flush()
+    session.add_all(KeySpacecraft(key_id=rec.id, spacecraft_id=i) for i in limited)
     session.commit()
     return rec, key
 
@@ -76,7 +87,12 @@ def authenticate(session: Session, key: str | None) -> Principal:
     ).scalar_one_or_none()
     if rec is None or rec.revoked_at is not None:
         raise UnauthorizedError("unknown or revoked API key")
-    return Principal(key_id=rec.id, name=rec.name, role=rec.role)
+    return Principal(
+        key_id=rec.id,
+        name=rec.name,
+        role=rec.role,
+        spacecraft_ids=scopes.spacecraft_of_key(session, rec.id),
+    )
 
 
 def require(principal: Principal, role: str) -> Principal:
@@ -126,7 +142,7 @@ def ensure_bootstrap_admin(session: Session, key_file: Path | None = None) -> st
     return key
 
 
-def create_api_key_cli(name: str, role: str) -> int:
+def create_api_key_cli(name: str, role: str, spacecraft: Sequence[str] | None = None) -> int:
     """``magbias apikey create``: migrate if needed, create the key, print it on the last line."""
     from app.db.migrate import upgrade_head
     from app.db.session import make_engine, make_sessionmaker, write_session
@@ -137,7 +153,7 @@ def create_api_key_cli(name: str, role: str) -> int:
     engine = make_engine(settings.database_url)
     try:
         with write_session(make_sessionmaker(engine)) as session:
-            rec, key = create_key(session, name=name, role=role)
+            rec, key = create_key(session, name=name, role=role, spacecraft=spacecraft)
             created = rec.created_at.astimezone(dt.UTC).isoformat(timespec="seconds")
             print(f"created {rec.role} key {rec.name!r} (id {rec.id}, {created}); keep it secret:")
             print(key)

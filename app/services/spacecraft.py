@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -116,12 +117,16 @@ def view(session: Session, spacecraft_id: int) -> SpacecraftView:
     return SpacecraftView(sc, latest_tle(session, sc.id))
 
 
-def list_views(session: Session, *, limit: int, offset: int) -> tuple[list[SpacecraftView], int]:
-    total = session.execute(select(func.count()).select_from(Spacecraft)).scalar_one()
+def list_views(
+    session: Session, *, limit: int, offset: int, only: Collection[int] | None = None
+) -> tuple[list[SpacecraftView], int]:
+    """``only``: just these ids (a key limited to some spacecraft)."""
+    q = select(Spacecraft)
+    if only is not None:
+        q = q.where(Spacecraft.id.in_(list(only)))
+    total = session.execute(select(func.count()).select_from(q.subquery())).scalar_one()
     rows = list(
-        session.execute(
-            select(Spacecraft).order_by(Spacecraft.id).limit(limit).offset(offset)
-        ).scalars()
+        session.execute(q.order_by(Spacecraft.id).limit(limit).offset(offset)).scalars()
     )
     latest = _latest_tles(session, [sc.id for sc in rows])
     return [SpacecraftView(sc, latest.get(sc.id)) for sc in rows], int(total)

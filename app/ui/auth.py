@@ -19,6 +19,7 @@ from urllib.parse import parse_qs
 from fastapi import Request
 from starlette.responses import Response
 
+from app.services import scopes
 from app.services.auth import Principal, authenticate
 from app.services.errors import UnauthorizedError
 
@@ -76,6 +77,7 @@ def user_from_request(request: Request) -> UiUser:
         except UnauthorizedError as exc:
             raise LoginRequiredError(exc.detail) from None
     request.state.principal = principal
+    scopes.check_path(principal, request.path_params)
     return UiUser(principal=principal, csrf=csrf_token(key))
 
 

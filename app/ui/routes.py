@@ -22,6 +22,7 @@ from app import __version__
 from app.db.models import utcnow
 from app.db.session import write_session
 from app.services import estimates as est_svc
+from app.services import scopes
 from app.services.auth import authenticate
 from app.services.errors import ServiceError, UnauthorizedError
 
@@ -213,7 +214,7 @@ async def logout(request: Request, user: User) -> Response:
 @router.get("/fleet", response_class=HTMLResponse)
 def fleet_page(request: Request, user: User) -> Response:
     with request.app.state.sessionmaker() as s:
-        rows = views.fleet(s)
+        rows = views.fleet(s, only=scopes.limit(user.principal))
     now = utcnow().timestamp()
     return page(request, "fleet.html", {"rows": rows, "now_unix": now}, user=user)
 

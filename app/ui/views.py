@@ -9,6 +9,7 @@ Conventions: bias and sigma in the magnetometer frame, nT; times Unix seconds UT
 from __future__ import annotations
 
 import math
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from typing import Any, cast
 
@@ -171,10 +172,12 @@ def _states(
     return out
 
 
-def fleet(session: Session, *, now_unix: float | None = None) -> list[FleetRow]:
-    """One row per spacecraft (id order)."""
+def fleet(
+    session: Session, *, now_unix: float | None = None, only: Collection[int] | None = None
+) -> list[FleetRow]:
+    """One row per spacecraft (id order); ``only``: these spacecraft (a limited key)."""
     now = utcnow().timestamp() if now_unix is None else now_unix
-    views, _ = sc_svc.list_views(session, limit=10_000, offset=0)
+    views, _ = sc_svc.list_views(session, limit=10_000, offset=0, only=only)
     rows = []
     for v in views:
         sc = v.spacecraft

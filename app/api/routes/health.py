@@ -10,6 +10,7 @@ from app import metrics
 from app.api.deps import SessionDep, Viewer
 from app.api.problems import problem_responses
 from app.db.migrate import current_revision
+from app.services import scopes
 from app.services.errors import UnavailableError
 
 router = APIRouter(tags=["operations"])
@@ -78,5 +79,6 @@ def readyz(request: Request, session: SessionDep) -> dict[str, str]:
         **problem_responses(401),
     },
 )
-def metrics_endpoint(_: Viewer) -> Response:
-    return Response(metrics.render(), media_type=metrics.CONTENT_TYPE)
+def metrics_endpoint(principal: Viewer) -> Response:
+    text = scopes.filter_metrics(metrics.render().decode(), principal)
+    return Response(text, media_type=metrics.CONTENT_TYPE)

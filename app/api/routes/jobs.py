@@ -17,6 +17,8 @@ from app.api.problems import problem_responses
 from app.db.jobs_models import Job
 from app.db.models import utcnow
 from app.jobs.queue import API_STATUS, get_job, list_jobs
+from app.services import scopes
+from app.services.errors import NotFoundError
 
 router = APIRouter(prefix="/jobs", tags=["jobs"])
 
@@ -116,8 +118,11 @@ def job_view(job: Job) -> dict[str, Any]:
         **problem_responses(401, 404),
     },
 )
-def get_job_status(job_id: int, session: SessionDep, _: Viewer) -> dict[str, Any]:
-    return job_view(get_job(session, job_id))
+def get_job_status(job_id: int, session: SessionDep, principal: Viewer) -> dict[str, Any]:
+    job = get_job(session, job_id)
+    if not scopes.visible(principal, job.spacecraft_id):
+        raise NotFoundError(f"job {job_id} not found")
+    return job_view(job)
 
 
 @router.get(
@@ -136,7 +141,7 @@ def list_all_jobs(
     session: SessionDep,
     page: PageDep,
     response: Response,
-    _: Viewer,
+    principal: Viewer,
     spacecraft_id: Annotated[int | None, Query(description="only this spacecraft")] = None,
     status: Annotated[
         Literal["queued", "running", "succeeded", "failed", "dead"] | None,
@@ -144,7 +149,12 @@ def list_all_jobs(
     ] = None,
 ) -> list[dict[str, Any]]:
     rows, total = list_jobs(
-        session, spacecraft_id=spacecraft_id, status=status, limit=page.limit, offset=page.offset
+        session,
+        spacecraft_id=spacecraft_id,
+        status=status,
+        limit=page.limit,
+        offset=page.offset,
+        only=scopes.limit(principal),
     )
     response.headers["X-Total-Count"] = str(total)
     return [job_view(j) for j in rows]

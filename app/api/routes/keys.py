@@ -7,7 +7,7 @@ from fastapi import APIRouter, status
 from app.api.deps import Admin, SessionDep
 from app.api.problems import problem_responses
 from app.api.schemas import KeyCreate, KeyCreated, KeyOut
-from app.services import auth
+from app.services import auth, scopes
 
 router = APIRouter(prefix="/keys", tags=["keys"])
 
@@ -21,8 +21,10 @@ router = APIRouter(prefix="/keys", tags=["keys"])
     responses=problem_responses(401, 403, 422),
 )
 def create_key(body: KeyCreate, session: SessionDep, _: Admin) -> KeyCreated:
-    rec, key = auth.create_key(session, name=body.name, role=body.role)
-    return KeyCreated(**KeyOut.of(rec).model_dump(), key=key)
+    rec, key = auth.create_key(session, name=body.name, role=body.role, spacecraft=body.spacecraft)
+    out = KeyOut.of(rec).model_dump()
+    out["spacecraft"] = scopes.names_by_key(session).get(rec.id)
+    return KeyCreated(**out, key=key)
 
 
 @router.get(
@@ -33,7 +35,11 @@ def create_key(body: KeyCreate, session: SessionDep, _: Admin) -> KeyCreated:
     responses=problem_responses(401, 403),
 )
 def list_keys(session: SessionDep, _: Admin) -> list[KeyOut]:
-    return [KeyOut.of(k) for k in auth.list_keys(session)]
+    limited = scopes.names_by_key(session)
+    return [
+        KeyOut.of(k).model_copy(update={"spacecraft": limited.get(k.id)})
+        for k in auth.list_keys(session)
+    ]
 
 
 @router.delete(

@@ -15,6 +15,7 @@ from app.api.schemas import (
     TleIn,
     TleOut,
 )
+from app.services import scopes
 from app.services import spacecraft as svc
 
 router = APIRouter(prefix="/spacecraft", tags=["spacecraft"])
@@ -54,9 +55,11 @@ def create_spacecraft(
     responses=problem_responses(401, 422),
 )
 def list_spacecraft(
-    session: SessionDep, page: PageDep, response: Response, _: Viewer
+    session: SessionDep, page: PageDep, response: Response, principal: Viewer
 ) -> list[SpacecraftOut]:
-    views, total = svc.list_views(session, limit=page.limit, offset=page.offset)
+    views, total = svc.list_views(
+        session, limit=page.limit, offset=page.offset, only=scopes.limit(principal)
+    )
     response.headers["X-Total-Count"] = str(total)
     return [SpacecraftOut.of(v) for v in views]
 
