@@ -26,6 +26,7 @@ nav:
   - Method derivations: methods_derivations.md
   - Telemetry format: telemetry.md
   - Data formats: formats.md
+  - Operator loop: operator-loop.md
   - HTTP reference: http.md
   - Command line: cli.md
   - Configuration: configuration.md

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 
 def say(msg: str) -> None:
@@ -22,7 +23,13 @@ def _build_parser() -> argparse.ArgumentParser:
         description="Satellite magnetometer bias estimation service and tools.",
     )
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_service_commands(sub)
+    _add_offline_commands(sub)
+    _add_simulate_command(sub)
+    return p
 
+
+def _add_service_commands(sub: Any) -> None:
     s = sub.add_parser("serve", help="run the HTTP API (with worker and scheduler by default)")
     s.add_argument("--host", default=None, help="bind address (default MAGBIAS_HOST, 127.0.0.1)")
     s.add_argument("--port", type=int, default=None, help="port (default MAGBIAS_PORT, 8000)")
@@ -43,7 +50,12 @@ def _build_parser() -> argparse.ArgumentParser:
     akc = aks.add_parser("create", help="create a key; prints it alone on the last line")
     akc.add_argument("--name", required=True)
     akc.add_argument("--role", required=True, choices=["viewer", "operator", "admin"])
+    akc.add_argument(
+        "--spacecraft", action="append", metavar="NAME", help="limit the key to it (repeatable)"
+    )
 
+
+def _add_offline_commands(sub: Any) -> None:
     e = sub.add_parser("estimate", help="offline bias estimation from CSV passes (no database)")
     e.add_argument("passes", nargs="+", metavar="PASS.csv")
     e.add_argument(
@@ -69,6 +81,8 @@ def _build_parser() -> argparse.ArgumentParser:
     x.add_argument("--format", required=True, choices=["csv", "json", "parquet", "cdf"])
     x.add_argument("--out", required=True, metavar="FILE")
 
+
+def _add_simulate_command(sub: Any) -> None:
     m = sub.add_parser("simulate", help="write synthetic telemetry (CSV + TLE + truth JSON)")
     m.add_argument("--out", required=True, metavar="DIR")
     m.add_argument("--hours", type=float, default=24.0)
@@ -93,7 +107,6 @@ def _build_parser() -> argparse.ArgumentParser:
     m.add_argument("--mount", default=None, help="mount: 9 numbers, row-major")
     m.add_argument("--pass-hours", type=float, default=None, help="split into passes of H hours")
     m.add_argument("--seed", type=int, default=1)
-    return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -127,7 +140,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if cmd == "apikey":
         from app.services.auth import create_api_key_cli
 
-        return create_api_key_cli(name=args.name, role=args.role, say=say)
+        return create_api_key_cli(
+            name=args.name, role=args.role, say=say, spacecraft=args.spacecraft
+        )
     if cmd == "estimate":
         from app.offline import estimate_command
 

@@ -12,6 +12,7 @@ from fastapi import FastAPI
 
 from app import __version__
 from app.api import problems
+from app.api.audit_hook import AuditMiddleware
 from app.api.middleware import RequestContextMiddleware
 from app.api.router import API_PREFIX, api_router, root_router
 from app.db.migrate import head_revision
@@ -78,6 +79,7 @@ def create_app(
     app.state.sessionmaker = make_sessionmaker(engine)
     app.state.head_revision = head_revision()
     problems.install(app)
+    app.add_middleware(AuditMiddleware)  # inside the request context: reads its request id
     app.add_middleware(RequestContextMiddleware)
     app.include_router(root_router)
     app.include_router(api_router, prefix=API_PREFIX)

@@ -9,7 +9,20 @@ from contextlib import asynccontextmanager
 from fastapi import APIRouter, FastAPI
 
 from app import metrics
-from app.api.routes import bias, corrected, estimations, health, jobs, keys, passes, spacecraft
+from app.api.routes import (
+    approvals,
+    audit,
+    bias,
+    corrected,
+    estimations,
+    events,
+    health,
+    jobs,
+    keys,
+    passes,
+    spacecraft,
+    webhooks,
+)
 
 API_PREFIX = "/api/v1"
 
@@ -22,7 +35,20 @@ async def _database_metrics(app: FastAPI) -> AsyncIterator[None]:
 
 
 api_router = APIRouter(lifespan=_database_metrics)
-for _module in (health, spacecraft, passes, keys, estimations, jobs, bias, corrected):
+for _module in (
+    health,
+    spacecraft,
+    passes,
+    keys,
+    estimations,
+    jobs,
+    bias,
+    corrected,
+    approvals,
+    audit,
+    webhooks,
+    events,
+):
     api_router.include_router(_module.router)
 
 root_router = APIRouter()

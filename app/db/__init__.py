@@ -6,18 +6,32 @@ Importing the package registers every table on ``Base.metadata``; the models are
 from app.db.base import Base
 from app.db.jobs_models import JOB_STATES, Estimate, Job
 from app.db.models import ApiKey, Pass, PassData, Spacecraft, TleRecord
+from app.db.oploop_models import (
+    AuditEntry,
+    BiasApproval,
+    Event,
+    KeySpacecraft,
+    Webhook,
+    WebhookDelivery,
+)
 from app.db.types import UtcDateTime, utcnow
 
 __all__ = [
     "JOB_STATES",
     "ApiKey",
+    "AuditEntry",
     "Base",
+    "BiasApproval",
     "Estimate",
+    "Event",
     "Job",
+    "KeySpacecraft",
     "Pass",
     "PassData",
     "Spacecraft",
     "TleRecord",
     "UtcDateTime",
+    "Webhook",
+    "WebhookDelivery",
     "utcnow",
 ]

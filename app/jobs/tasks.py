@@ -117,6 +117,3 @@ def run_estimation(ctx: TaskContext) -> StoreFn:
 
     return store_one
 
-
-#: job kind -> task
-TASKS: dict[str, Task] = {"estimation": run_estimation}

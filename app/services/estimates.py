@@ -37,6 +37,7 @@ from app.db.types import utcnow
 from app.errors import InvalidInputError, NotFoundError
 from calib_core import SECONDS_PER_DAY, EstimateResult, unix_to_iso
 
+from . import events
 from . import spacecraft as sc_svc
 
 AXES = ("x", "y", "z")
@@ -246,6 +247,7 @@ def store_estimates(
         session.add(row)
         session.flush()
         rows.append(row)
+    events.estimates_stored(session, spacecraft_id, rows)
     return rows
 
 

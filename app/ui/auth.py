@@ -20,6 +20,7 @@ from fastapi import Request
 from starlette.responses import Response
 
 from app.errors import UnauthorizedError
+from app.services import scopes
 from app.services.auth import Principal, authenticate
 
 KEY_COOKIE = "magbias_ui_key"
@@ -76,6 +77,7 @@ def user_from_request(request: Request) -> UiUser:
         except UnauthorizedError as exc:
             raise LoginRequiredError(exc.detail) from None
     request.state.principal = principal
+    scopes.check_path(principal, request.path_params)
     return UiUser(principal=principal, csrf=csrf_token(key))
 
 

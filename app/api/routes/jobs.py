@@ -16,6 +16,8 @@ from app.api.deps import PageDep, SessionDep, Viewer
 from app.api.problems import problem_responses
 from app.api.schemas import JobOut
 from app.db.queue import get_job, list_jobs
+from app.errors import NotFoundError
+from app.services import scopes
 
 router = APIRouter(prefix="/jobs", tags=["jobs"])
 
@@ -34,8 +36,11 @@ router = APIRouter(prefix="/jobs", tags=["jobs"])
     response_model_exclude_unset=True,
     responses=problem_responses(401, 404),
 )
-def get_job_status(job_id: int, session: SessionDep, _: Viewer) -> JobOut:
-    return JobOut.of(get_job(session, job_id))
+def get_job_status(job_id: int, session: SessionDep, principal: Viewer) -> JobOut:
+    job = get_job(session, job_id)
+    if not scopes.visible(principal, job.spacecraft_id):
+        raise NotFoundError(f"job {job_id} not found")
+    return JobOut.of(job)
 
 
 @router.get(
@@ -53,7 +58,7 @@ def list_all_jobs(
     session: SessionDep,
     page: PageDep,
     response: Response,
-    _: Viewer,
+    principal: Viewer,
     spacecraft_id: Annotated[int | None, Query(description="only this spacecraft")] = None,
     status: Annotated[
         Literal["queued", "running", "succeeded", "failed", "dead"] | None,
@@ -61,7 +66,12 @@ def list_all_jobs(
     ] = None,
 ) -> list[JobOut]:
     rows, total = list_jobs(
-        session, spacecraft_id=spacecraft_id, status=status, limit=page.limit, offset=page.offset
+        session,
+        spacecraft_id=spacecraft_id,
+        status=status,
+        limit=page.limit,
+        offset=page.offset,
+        only=scopes.limit(principal),
     )
     response.headers["X-Total-Count"] = str(total)
     return [JobOut.of(j) for j in rows]

@@ -18,7 +18,7 @@ from app.api.schemas import (
     TleOut,
 )
 from app.errors import InvalidInputError
-from app.services import orbits
+from app.services import orbits, scopes
 from app.services import spacecraft as svc
 from calib_core import Tle
 
@@ -110,9 +110,11 @@ def create_spacecraft(
     responses=problem_responses(401, 422),
 )
 def list_spacecraft(
-    session: SessionDep, page: PageDep, response: Response, _: Viewer
+    session: SessionDep, page: PageDep, response: Response, principal: Viewer
 ) -> list[SpacecraftOut]:
-    views, total = svc.list_views(session, limit=page.limit, offset=page.offset)
+    views, total = svc.list_views(
+        session, limit=page.limit, offset=page.offset, only=scopes.limit(principal)
+    )
     response.headers["X-Total-Count"] = str(total)
     return [SpacecraftOut.of(v) for v in views]
 
