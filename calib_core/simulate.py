@@ -144,7 +144,8 @@ def external_field_teme(r_km: FloatArray, t_unix: FloatArray, amplitude_nT: floa
     xs = np.einsum("ni,ni->n", rho, s_hat)[:, None]
     zd = np.einsum("ni,ni->n", rho, pole_teme)[:, None]
     # B = -grad V with V = -k (rho.s)(rho.d) R: exactly curl-free
-    return uniform + 0.4 * amplitude_nT * (zd * s_hat + xs * pole_teme)
+    field_nT: FloatArray = uniform + 0.4 * amplitude_nT * (zd * s_hat + xs * pole_teme)
+    return field_nT
 
 
 def _mode_per_sample(t_rel_s: FloatArray, schedule: Sequence[ScheduleBlock]) -> NDArray[np.str_]:
@@ -156,7 +157,8 @@ def _mode_per_sample(t_rel_s: FloatArray, schedule: Sequence[ScheduleBlock]) -> 
     edges = np.cumsum(durations)
     idx = np.searchsorted(edges, phase, side="right")
     labels = np.array([b.mode for b in schedule], dtype="<U16")
-    return labels[np.minimum(idx, len(schedule) - 1)]
+    modes: NDArray[np.str_] = labels[np.minimum(idx, len(schedule) - 1)]
+    return modes
 
 
 def _gap_mask(

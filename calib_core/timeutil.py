@@ -45,7 +45,8 @@ def decimal_year(t_unix: ArrayLike) -> FloatArray:
     start = year.astype("datetime64[ns]")
     end = (year + 1).astype("datetime64[ns]")
     frac = (dt64 - start).astype(np.float64) / (end - start).astype(np.float64)
-    return year.astype(np.int64).astype(np.float64) + 1970.0 + frac
+    out: NDArray[np.float64] = year.astype(np.int64).astype(np.float64) + 1970.0 + frac
+    return out
 
 
 def iso_to_unix(text: str) -> float:

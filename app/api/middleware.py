@@ -33,7 +33,7 @@ def route_template(scope: Scope) -> str:
     parts = str(scope.get("path", "")).split("/")
     keep = len(parts) - tpl.count("/")
     prefix = "/".join(parts[:keep]) if keep > 0 else ""
-    return prefix + tpl
+    return prefix + str(tpl)
 
 
 class RequestContextMiddleware:

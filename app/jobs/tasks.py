@@ -99,7 +99,7 @@ def run_estimation(ctx: TaskContext) -> StoreFn:
 
         def store_all(session: Session) -> dict[str, Any]:
             rows = est_svc.store_estimates(session, sc_id, job.id, results, alert_sigma=alert_sigma)
-            out = est_svc.jsonable(comp.to_dict())
+            out: dict[str, Any] = est_svc.jsonable(comp.to_dict())
             out["estimate_ids"] = {m: r.id for m, r in zip(names, rows, strict=True)}
             out["accepted"] = {m: r.accepted for m, r in zip(names, rows, strict=True)}
             out["alert"] = {m: r.alert for m, r in zip(names, rows, strict=True)}

@@ -10,6 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from app.api.deps import Operator, SessionDep, SettingsDep
 from app.api.params import parse_time
 from app.api.problems import problem_responses
+from app.errors import InvalidInputError
 from app.services import estimates as svc
 
 router = APIRouter(prefix="/spacecraft/{spacecraft_id}/estimations", tags=["estimations"])
@@ -89,7 +90,7 @@ def start_estimation(
     try:
         t0 = _time(body.from_, "from")
         t1 = _time(body.to, "to")
-    except svc.InvalidInputError as exc:
+    except InvalidInputError as exc:
         for e in exc.extra.get("errors", []):
             e["field"] = str(e["field"]).replace("query.", "body.")
         raise
