@@ -8,6 +8,8 @@ counted, so a day is always 86,400 s). UT1 is taken equal to UTC (|UT1 - UTC| < 
 from __future__ import annotations
 
 import datetime as _dt
+import math
+import re
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -57,6 +59,47 @@ def iso_to_unix(text: str) -> float:
     if d.tzinfo is None:
         d = d.replace(tzinfo=_dt.UTC)
     return d.timestamp()
+
+
+#: The one accepted time range (Unix seconds): 1900-01-01T00:00:00Z <= t < 2200-01-01T00:00:00Z.
+TIME_MIN_UNIX_S = -2_208_988_800.0
+TIME_MAX_UNIX_S = 7_258_118_400.0
+_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
+
+
+def parse_time(value: str | float) -> float:
+    """A time given as ISO 8601 (UTC if no offset) or Unix seconds (a number, or a string
+    holding one), as Unix seconds within [TIME_MIN_UNIX_S, TIME_MAX_UNIX_S).
+
+    Raises ValueError saying why: empty, surrounding whitespace, neither form, not finite, or
+    out of range. A bool is not a time.
+    """
+    if isinstance(value, bool) or not isinstance(value, (str, int, float)):
+        raise ValueError(f"{value!r} is not a time (ISO 8601 or Unix seconds)")
+    if isinstance(value, str):
+        if value == "":
+            raise ValueError("empty; give ISO 8601 or Unix seconds")
+        if value != value.strip():
+            raise ValueError(f"{value!r} has leading or trailing whitespace")
+        if _NUMBER.fullmatch(value):
+            t = float(value)
+        else:
+            try:
+                t = iso_to_unix(value)
+            except (ValueError, OverflowError):
+                raise ValueError(f"{value!r} is neither ISO 8601 nor Unix seconds") from None
+    else:
+        try:
+            t = float(value)
+        except OverflowError:
+            t = math.inf
+    if not math.isfinite(t):
+        raise ValueError(f"{value!r} is not finite")
+    if not TIME_MIN_UNIX_S <= t < TIME_MAX_UNIX_S:
+        raise ValueError(
+            f"{value!r} is outside the accepted range [1900-01-01T00:00:00Z, 2200-01-01T00:00:00Z)"
+        )
+    return t
 
 
 def unix_to_iso(t_unix: float, timespec: str = "milliseconds") -> str:

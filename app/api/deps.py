@@ -4,9 +4,9 @@ and role checks (admin ⊃ operator ⊃ viewer)."""
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from typing import Annotated
+from typing import Annotated, Any
 
-from fastapi import Depends, Query, Request
+from fastapi import Depends, Path, Query, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -79,6 +79,16 @@ Operator = Annotated[Principal, Depends(require_role("operator"))]
 Admin = Annotated[Principal, Depends(require_role("admin"))]
 
 MAX_PAGE = 1000
+#: the largest id (ids are 64-bit): a larger one answers 422, a smaller unknown one 404
+MAX_ID = 2**63 - 1
+
+#: a path id: a positive 64-bit integer
+Id = Annotated[int, Path(ge=1, le=MAX_ID, description="a positive 64-bit id")]
+
+
+def id_query(description: str) -> Any:
+    """A query parameter holding an id (positive 64-bit integer)."""
+    return Query(ge=1, le=MAX_ID, description=description)
 
 
 class Page:
@@ -87,7 +97,7 @@ class Page:
     def __init__(
         self,
         limit: Annotated[int, Query(ge=1, le=MAX_PAGE, description="page size")] = 100,
-        offset: Annotated[int, Query(ge=0, description="rows to skip")] = 0,
+        offset: Annotated[int, Query(ge=0, le=MAX_ID, description="rows to skip")] = 0,
     ) -> None:
         self.limit = limit
         self.offset = offset

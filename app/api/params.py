@@ -2,29 +2,30 @@
 
 from __future__ import annotations
 
-import math
+from typing import Annotated
+
+from pydantic import Field
 
 from app.services.errors import InvalidInputError
-from calib_core.timeutil import iso_to_unix
+from calib_core import timeutil
+
+#: Unix seconds in the accepted range, for request schemas (a JSON number, never a bool)
+UnixSeconds = Annotated[
+    float,
+    Field(strict=True, ge=timeutil.TIME_MIN_UNIX_S, lt=timeutil.TIME_MAX_UNIX_S),
+]
 
 
-def parse_time(value: str | None, name: str) -> float | None:
-    """``from``/``to``: ISO 8601 (UTC if no offset) or Unix seconds; None stays None."""
-    if value is None or value == "":
+def parse_time(value: str | float | None, name: str, *, location: str = "query") -> float | None:
+    """``from``/``to`` (query or body): :func:`calib_core.timeutil.parse_time`, the one rule of
+    every endpoint; None (absent) stays None, anything else out of the rule answers 422 naming
+    the field ``<location>.<name>``."""
+    if value is None:
         return None
     try:
-        t = float(value)
-    except ValueError:
-        try:
-            t = iso_to_unix(value)
-        except ValueError:
-            raise InvalidInputError(
-                f"query parameter '{name}': {value!r} is neither ISO 8601 nor Unix seconds",
-                errors=[{"field": f"query.{name}", "message": "not ISO 8601 or Unix seconds"}],
-            ) from None
-    if not math.isfinite(t):
+        return timeutil.parse_time(value)
+    except ValueError as exc:
+        field = f"{location}.{name}"
         raise InvalidInputError(
-            f"query parameter '{name}' must be finite",
-            errors=[{"field": f"query.{name}", "message": "not finite"}],
-        )
-    return t
+            f"{field}: {exc}", errors=[{"field": field, "message": str(exc)}]
+        ) from None

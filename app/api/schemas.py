@@ -9,6 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from app.db.models import ApiKey, Pass, TleRecord
 from app.services.spacecraft import SpacecraftView
+from app.text_rules import MAX_NAME_CHARS, NAME_PATTERN
 from calib_core.timeutil import unix_to_iso
 from calib_core.tle import parse_tle
 
@@ -61,7 +62,7 @@ class SpacecraftCreate(BaseModel):
         },
     )
 
-    name: str = Field(min_length=1, max_length=200)
+    name: str = Field(min_length=1, max_length=MAX_NAME_CHARS, pattern=NAME_PATTERN)
     norad_id: int = Field(ge=1, le=999_999_999, description="NORAD catalogue number")
     tle: TleLines | None = Field(None, description="[line1, line2]")
     config: dict[str, Any] | None = Field(
@@ -80,7 +81,7 @@ class SpacecraftPatch(BaseModel):
         },
     )
 
-    name: str | None = Field(None, min_length=1, max_length=200)
+    name: str | None = Field(None, min_length=1, max_length=MAX_NAME_CHARS, pattern=NAME_PATTERN)
     norad_id: int | None = Field(None, ge=1, le=999_999_999)
     config: dict[str, Any] | None = None
     tle: TleLines | None = None
@@ -240,7 +241,7 @@ class KeyCreate(BaseModel):
         extra="forbid",
         json_schema_extra={"examples": [{"name": "ops-uploader", "role": "operator"}]},
     )
-    name: str = Field(min_length=1, max_length=200)
+    name: str = Field(min_length=1, max_length=MAX_NAME_CHARS, pattern=NAME_PATTERN)
     role: Role
 
 

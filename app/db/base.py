@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from sqlalchemy import MetaData
+from sqlalchemy import BigInteger, Integer, MetaData
 from sqlalchemy.orm import DeclarativeBase
 
 NAMING_CONVENTION = {
@@ -16,3 +16,8 @@ NAMING_CONVENTION = {
 
 class Base(DeclarativeBase):
     metadata = MetaData(naming_convention=NAMING_CONVENTION)
+
+
+#: the type of every id column: 64-bit; on SQLite INTEGER, which is 64-bit there and keeps a
+#: primary key the rowid (so ids still come from SQLite's rowid allocation)
+BigId = BigInteger().with_variant(Integer(), "sqlite")

@@ -32,7 +32,7 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import Mapped, mapped_column
 
-from .base import Base
+from .base import Base, BigId
 from .models import UtcDateTime, utcnow
 
 #: every state of a job; the API shows ``dead`` as ``failed`` (with ``dead: true``)
@@ -69,10 +69,10 @@ class Job(Base):
         Index("ix_jobs_spacecraft_id_created_at", "spacecraft_id", "created_at"),
     )
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    id: Mapped[int] = mapped_column(BigId, primary_key=True)
     kind: Mapped[str] = mapped_column(String(32))
     spacecraft_id: Mapped[int | None] = mapped_column(
-        ForeignKey("spacecraft.id", ondelete="CASCADE"), nullable=True
+        BigId, ForeignKey("spacecraft.id", ondelete="CASCADE"), nullable=True
     )
     status: Mapped[str] = mapped_column(String(16), default="queued")
     #: the task's arguments (for ``estimation``: method, from_unix, to_unix, config, trigger)
@@ -107,10 +107,12 @@ class Estimate(Base):
         Index("ix_estimates_job_id", "job_id"),
     )
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
-    spacecraft_id: Mapped[int] = mapped_column(ForeignKey("spacecraft.id", ondelete="CASCADE"))
+    id: Mapped[int] = mapped_column(BigId, primary_key=True)
+    spacecraft_id: Mapped[int] = mapped_column(
+        BigId, ForeignKey("spacecraft.id", ondelete="CASCADE")
+    )
     job_id: Mapped[int | None] = mapped_column(
-        ForeignKey("jobs.id", ondelete="SET NULL"), nullable=True
+        BigId, ForeignKey("jobs.id", ondelete="SET NULL"), nullable=True
     )
     method: Mapped[str] = mapped_column(String(32))
     #: epoch == valid_to (the end of the data used), Unix seconds UTC

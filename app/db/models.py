@@ -24,7 +24,7 @@ from sqlalchemy import (
 from sqlalchemy.orm import Mapped, mapped_column
 from sqlalchemy.types import DateTime, TypeDecorator
 
-from .base import Base
+from .base import Base, BigId
 
 
 def utcnow() -> dt.datetime:
@@ -55,7 +55,7 @@ class UtcDateTime(TypeDecorator[dt.datetime]):
 class Spacecraft(Base):
     __tablename__ = "spacecraft"
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    id: Mapped[int] = mapped_column(BigId, primary_key=True)
     name: Mapped[str] = mapped_column(String(200), unique=True)
     norad_id: Mapped[int] = mapped_column(Integer, index=True)
     #: the full normalised configuration (app.schemas.config.SpacecraftConfig, defaults filled)
@@ -70,9 +70,9 @@ class TleRecord(Base):
     __tablename__ = "tles"
     __table_args__ = (UniqueConstraint("spacecraft_id", "line1", "line2"),)
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    id: Mapped[int] = mapped_column(BigId, primary_key=True)
     spacecraft_id: Mapped[int] = mapped_column(
-        ForeignKey("spacecraft.id", ondelete="CASCADE"), index=True
+        BigId, ForeignKey("spacecraft.id", ondelete="CASCADE"), index=True
     )
     epoch_unix: Mapped[float] = mapped_column(Double)
     line1: Mapped[str] = mapped_column(String(69))
@@ -89,8 +89,10 @@ class Pass(Base):
         Index("ix_passes_spacecraft_id_start_unix", "spacecraft_id", "start_unix"),
     )
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
-    spacecraft_id: Mapped[int] = mapped_column(ForeignKey("spacecraft.id", ondelete="CASCADE"))
+    id: Mapped[int] = mapped_column(BigId, primary_key=True)
+    spacecraft_id: Mapped[int] = mapped_column(
+        BigId, ForeignKey("spacecraft.id", ondelete="CASCADE")
+    )
     start_unix: Mapped[float] = mapped_column(Double)
     end_unix: Mapped[float] = mapped_column(Double)
     sample_count: Mapped[int] = mapped_column(Integer)
@@ -111,7 +113,7 @@ class PassData(Base):
     __tablename__ = "pass_data"
 
     pass_id: Mapped[int] = mapped_column(
-        ForeignKey("passes.id", ondelete="CASCADE"), primary_key=True
+        BigId, ForeignKey("passes.id", ondelete="CASCADE"), primary_key=True
     )
     blob: Mapped[bytes] = mapped_column(LargeBinary)
 
@@ -121,7 +123,7 @@ class ApiKey(Base):
 
     __tablename__ = "api_keys"
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    id: Mapped[int] = mapped_column(BigId, primary_key=True)
     name: Mapped[str] = mapped_column(String(200))
     role: Mapped[str] = mapped_column(String(16))
     #: the first characters of the key, shown in listings to recognise it

@@ -18,6 +18,7 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from app.db.models import ApiKey, utcnow
+from app.text_rules import require_name
 
 from .errors import ForbiddenError, InvalidInputError, NotFoundError, UnauthorizedError
 
@@ -55,11 +56,7 @@ def create_key(session: Session, *, name: str, role: str) -> tuple[ApiKey, str]:
             f"unknown role {role!r}; use one of {list(ROLES)}",
             errors=[{"field": "role", "message": f"must be one of {list(ROLES)}"}],
         )
-    name = name.strip()
-    if not name:
-        raise InvalidInputError(
-            "key name must not be empty", errors=[{"field": "name", "message": "empty"}]
-        )
+    require_name(name)
     key = generate_key()
     rec = ApiKey(name=name, role=role, prefix=key[:10], key_sha256=hash_key(key))
     session.add(rec)

@@ -23,6 +23,7 @@ from app import telemetry_io as tio
 from app.db.models import Pass, PassData, Spacecraft
 from app.db.session import is_postgres, write_session
 from app.storage.codec import content_hash, decode_telemetry, encode_telemetry
+from app.text_rules import mode_label_problem
 from calib_core.telemetry import Telemetry
 from calib_core.timeutil import unix_to_iso
 
@@ -104,7 +105,27 @@ def prepare_pass(
         raise PassInvalidError(str(exc), row=None, line=None, column=None) from None
     if len(tm) == 0:
         raise PassInvalidError("the pass holds no samples", row=None, line=None, column=None)
+    check_mode_labels(tm)
     return PreparedPass(telemetry=tm, blob=encode_telemetry(tm), content_hash=content_hash(tm))
+
+
+def check_mode_labels(tm: Telemetry) -> None:
+    """Every mode label follows app.text_rules (the same rule on every database and format);
+    else PassInvalidError naming the first row holding a bad label."""
+    labels, first = np.unique(tm.mode, return_index=True)
+    bad = [
+        (int(i), str(lab), p)
+        for lab, i in zip(labels, first, strict=True)
+        if (p := mode_label_problem(str(lab))) is not None
+    ]
+    if bad:
+        i, lab, problem = min(bad)
+        raise PassInvalidError(
+            f"row {i + 1}, column 'mode': mode label {lab!r} {problem}",
+            row=i + 1,
+            line=None,
+            column="mode",
+        )
 
 
 def warm_up(rows: int = 20_000) -> None:

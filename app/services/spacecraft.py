@@ -13,6 +13,7 @@ from sqlalchemy.orm import Session
 
 from app.db.models import Spacecraft, TleRecord, utcnow
 from app.schemas.config import SpacecraftConfig
+from app.text_rules import require_name
 from calib_core.tle import Tle, TleError, parse_tle
 
 from .errors import DuplicateNameError, InvalidInputError, InvalidTleError, NotFoundError
@@ -147,6 +148,7 @@ def _latest_tles(session: Session, ids: list[int]) -> dict[int, TleRecord]:
 
 
 def _name_taken(session: Session, name: str, exclude_id: int | None = None) -> None:
+    require_name(name)
     q = select(Spacecraft.id).where(Spacecraft.name == name)
     if exclude_id is not None:
         q = q.where(Spacecraft.id != exclude_id)

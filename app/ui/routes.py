@@ -19,6 +19,7 @@ from fastapi.templating import Jinja2Templates
 from starlette.concurrency import run_in_threadpool
 
 from app import __version__
+from app.api.deps import Id, id_query
 from app.db.models import utcnow
 from app.db.session import write_session
 from app.services import estimates as est_svc
@@ -221,11 +222,11 @@ def fleet_page(request: Request, user: User) -> Response:
 @router.get("/spacecraft/{spacecraft_id}", response_class=HTMLResponse)
 def spacecraft_view(
     request: Request,
-    spacecraft_id: int,
+    spacecraft_id: Id,
     user: User,
     days: Annotated[int | None, Query(ge=1, le=3660)] = None,
     method: Annotated[str | None, Query()] = None,
-    job: Annotated[int | None, Query()] = None,
+    job: Annotated[int | None, id_query("the job just queued")] = None,
 ) -> Response:
     if method in ("", "any"):
         method = None
@@ -251,7 +252,7 @@ def spacecraft_view(
 
 
 @router.post("/spacecraft/{spacecraft_id}/estimations", response_class=HTMLResponse)
-async def start_estimation(request: Request, spacecraft_id: int, user: User) -> Response:
+async def start_estimation(request: Request, spacecraft_id: Id, user: User) -> Response:
     try:
         form = await read_form(request)
     except FormTooLargeError:

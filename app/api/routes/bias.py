@@ -13,7 +13,7 @@ from prometheus_client.registry import Collector
 from sqlalchemy.orm import Session, sessionmaker
 
 from app import metrics
-from app.api.deps import SessionDep, Viewer
+from app.api.deps import Id, SessionDep, Viewer
 from app.api.params import parse_time
 from app.api.problems import problem_responses
 from app.jobs.queue import counts_by_status
@@ -132,7 +132,7 @@ _HISTORY_CSV = (
         **problem_responses(401, 404),
     },
 )
-def current_bias(spacecraft_id: int, session: SessionDep, _: Viewer) -> dict[str, Any]:
+def current_bias(spacecraft_id: Id, session: SessionDep, _: Viewer) -> dict[str, Any]:
     return svc.current_bias(session, spacecraft_id)
 
 
@@ -156,7 +156,7 @@ def current_bias(spacecraft_id: int, session: SessionDep, _: Viewer) -> dict[str
     },
 )
 def bias_history(
-    spacecraft_id: int,
+    spacecraft_id: Id,
     request: Request,
     session: SessionDep,
     _: Viewer,

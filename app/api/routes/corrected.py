@@ -7,7 +7,7 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Query
 from fastapi.responses import StreamingResponse
 
-from app.api.deps import SessionDep, SessionFactoryDep, Viewer
+from app.api.deps import Id, SessionDep, SessionFactoryDep, Viewer
 from app.api.params import parse_time
 from app.api.problems import problem_responses
 from app.services import corrected as svc
@@ -60,7 +60,7 @@ _CSV_EXAMPLE = (
     },
 )
 def corrected_samples(
-    spacecraft_id: int,
+    spacecraft_id: Id,
     session: SessionDep,
     factory: SessionFactoryDep,
     _: Viewer,

@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Response, status
 from pydantic import BaseModel, ConfigDict, Field
 
-from app.api.deps import Operator, SessionDep, SettingsDep
-from app.api.params import parse_time
+from app.api.deps import Id, Operator, SessionDep, SettingsDep
+from app.api.params import UnixSeconds, parse_time
 from app.api.problems import problem_responses
 from app.services import estimates as svc
+
+#: ISO 8601 text or Unix seconds in the accepted range (app.api.params.parse_time decides)
+TimeValue = Annotated[str, Field(min_length=1, max_length=64)] | UnixSeconds
 
 router = APIRouter(prefix="/spacecraft/{spacecraft_id}/estimations", tags=["estimations"])
 
@@ -36,10 +39,10 @@ class EstimationRequest(BaseModel):
         description="estimator; default the spacecraft configuration's; 'all' runs every "
         "applicable method and stores each estimate",
     )
-    from_: str | float | None = Field(
+    from_: TimeValue | None = Field(
         None, alias="from", description="ISO 8601 or Unix seconds; default to - lookback_days"
     )
-    to: str | float | None = Field(
+    to: TimeValue | None = Field(
         None, description="ISO 8601 or Unix seconds; default the end of the newest stored pass"
     )
     config: dict[str, Any] | None = Field(
@@ -56,15 +59,6 @@ class JobAccepted(BaseModel):
     status: str = "queued"
 
 
-def _time(value: str | float | None, name: str) -> float | None:
-    if value is None:
-        return None
-    if isinstance(value, bool):
-        value = "true"  # rejected below with the field named
-    t = parse_time(str(value), name)
-    return t
-
-
 @router.post(
     "",
     status_code=status.HTTP_202_ACCEPTED,
@@ -79,20 +73,15 @@ def _time(value: str | float | None, name: str) -> float | None:
     responses=problem_responses(401, 403, 404, 422),
 )
 def start_estimation(
-    spacecraft_id: int,
+    spacecraft_id: Id,
     body: EstimationRequest,
     response: Response,
     session: SessionDep,
     settings: SettingsDep,
     _: Operator,
 ) -> JobAccepted:
-    try:
-        t0 = _time(body.from_, "from")
-        t1 = _time(body.to, "to")
-    except svc.InvalidInputError as exc:
-        for e in exc.extra.get("errors", []):
-            e["field"] = str(e["field"]).replace("query.", "body.")
-        raise
+    t0 = parse_time(body.from_, "from", location="body")
+    t1 = parse_time(body.to, "to", location="body")
     job = svc.submit_estimation(
         session,
         spacecraft_id,

@@ -12,7 +12,7 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query, Response
 
-from app.api.deps import PageDep, SessionDep, Viewer
+from app.api.deps import Id, PageDep, SessionDep, Viewer, id_query
 from app.api.problems import problem_responses
 from app.db.jobs_models import Job
 from app.db.models import utcnow
@@ -116,7 +116,7 @@ def job_view(job: Job) -> dict[str, Any]:
         **problem_responses(401, 404),
     },
 )
-def get_job_status(job_id: int, session: SessionDep, _: Viewer) -> dict[str, Any]:
+def get_job_status(job_id: Id, session: SessionDep, _: Viewer) -> dict[str, Any]:
     return job_view(get_job(session, job_id))
 
 
@@ -137,7 +137,7 @@ def list_all_jobs(
     page: PageDep,
     response: Response,
     _: Viewer,
-    spacecraft_id: Annotated[int | None, Query(description="only this spacecraft")] = None,
+    spacecraft_id: Annotated[int | None, id_query("only this spacecraft")] = None,
     status: Annotated[
         Literal["queued", "running", "succeeded", "failed", "dead"] | None,
         Query(description="only this state"),

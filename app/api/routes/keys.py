@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, status
 
-from app.api.deps import Admin, SessionDep
+from app.api.deps import Admin, Id, SessionDep
 from app.api.problems import problem_responses
 from app.api.schemas import KeyCreate, KeyCreated, KeyOut
 from app.services import auth
@@ -43,5 +43,5 @@ def list_keys(session: SessionDep, _: Admin) -> list[KeyOut]:
     description="The key stops working at once; the record is kept. Role: admin.",
     responses=problem_responses(401, 403, 404),
 )
-def revoke_key(key_id: int, session: SessionDep, _: Admin) -> KeyOut:
+def revoke_key(key_id: Id, session: SessionDep, _: Admin) -> KeyOut:
     return KeyOut.of(auth.revoke_key(session, key_id))

@@ -11,7 +11,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from starlette.concurrency import run_in_threadpool
 
 from app import metrics
-from app.api.deps import Operator, PageDep, SessionDep, SessionFactoryDep, SettingsDep, Viewer
+from app.api.deps import Id, Operator, PageDep, SessionDep, SessionFactoryDep, SettingsDep, Viewer
 from app.api.params import parse_time
 from app.api.problems import problem_responses
 from app.api.schemas import PassOut
@@ -123,7 +123,7 @@ def _sensor_range(session_factory: sessionmaker[Session], spacecraft_id: int) ->
     },
 )
 async def upload_pass(
-    spacecraft_id: int,
+    spacecraft_id: Id,
     request: Request,
     response: Response,
     session_factory: SessionFactoryDep,
@@ -182,7 +182,7 @@ async def upload_pass(
     responses=problem_responses(401, 404, 422),
 )
 def list_passes(
-    spacecraft_id: int,
+    spacecraft_id: Id,
     session: SessionDep,
     page: PageDep,
     response: Response,
@@ -215,7 +215,7 @@ def list_passes(
     description="Role: viewer.",
     responses=problem_responses(401, 404),
 )
-def get_pass(spacecraft_id: int, pass_id: int, session: SessionDep, _: Viewer) -> PassOut:
+def get_pass(spacecraft_id: Id, pass_id: Id, session: SessionDep, _: Viewer) -> PassOut:
     return PassOut.of(svc.get_pass(session, spacecraft_id, pass_id))
 
 
@@ -237,8 +237,8 @@ def get_pass(spacecraft_id: int, pass_id: int, session: SessionDep, _: Viewer) -
     },
 )
 def pass_samples(
-    spacecraft_id: int,
-    pass_id: int,
+    spacecraft_id: Id,
+    pass_id: Id,
     session: SessionDep,
     _: Viewer,
     format: Annotated[Literal["csv", "json"], Query(description="csv or json")] = "csv",

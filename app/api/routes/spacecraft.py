@@ -6,7 +6,7 @@ from typing import Any
 
 from fastapi import APIRouter, Body, Response, status
 
-from app.api.deps import Admin, Operator, PageDep, SessionDep, SettingsDep, Viewer
+from app.api.deps import Admin, Id, Operator, PageDep, SessionDep, SettingsDep, Viewer
 from app.api.problems import problem_responses
 from app.api.schemas import (
     SpacecraftCreate,
@@ -68,7 +68,7 @@ def list_spacecraft(
     description="With its configuration and the TLE of newest epoch. Role: viewer.",
     responses=problem_responses(401, 404),
 )
-def get_spacecraft(spacecraft_id: int, session: SessionDep, _: Viewer) -> SpacecraftOut:
+def get_spacecraft(spacecraft_id: Id, session: SessionDep, _: Viewer) -> SpacecraftOut:
     return SpacecraftOut.of(svc.view(session, spacecraft_id))
 
 
@@ -109,7 +109,7 @@ _PATCH_BODY: Any = Body(
     },
 )
 def patch_spacecraft(
-    spacecraft_id: int, session: SessionDep, _: Admin, body: SpacecraftPatch = _PATCH_BODY
+    spacecraft_id: Id, session: SessionDep, _: Admin, body: SpacecraftPatch = _PATCH_BODY
 ) -> SpacecraftOut:
     changes = body.model_dump(exclude_unset=True)
     return SpacecraftOut.of(svc.patch(session, spacecraft_id, changes))
@@ -130,7 +130,7 @@ def patch_spacecraft(
     },
 )
 def add_tle(
-    spacecraft_id: int, body: TleIn, session: SessionDep, response: Response, _: Operator
+    spacecraft_id: Id, body: TleIn, session: SessionDep, response: Response, _: Operator
 ) -> TleOut:
     rec, created, warnings = svc.add_tle(session, spacecraft_id, body.tle)
     if not created:
@@ -146,7 +146,7 @@ def add_tle(
     responses=problem_responses(401, 404, 422),
 )
 def list_tles(
-    spacecraft_id: int, session: SessionDep, page: PageDep, response: Response, _: Viewer
+    spacecraft_id: Id, session: SessionDep, page: PageDep, response: Response, _: Viewer
 ) -> list[TleOut]:
     recs, total = svc.list_tle_records(session, spacecraft_id, limit=page.limit, offset=page.offset)
     response.headers["X-Total-Count"] = str(total)
