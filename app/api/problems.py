@@ -13,9 +13,10 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from sqlalchemy import exc as sa_exc
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from app.services.errors import ServiceError
+from app.services.errors import ServiceError, UnavailableError
 
 PROBLEM_MEDIA_TYPE = "application/problem+json"
 _log = logging.getLogger("magbias.api")
@@ -76,6 +77,28 @@ async def _http_error(_request: Request, exc: Exception) -> ProblemResponse:
     return problem(exc.status_code, title, str(exc.detail), headers=headers)
 
 
+#: driver errors that mean the database cannot be used right now (down, restarting, refusing
+#: connections, pool exhausted): 503 with Retry-After, never 500
+OUTAGE_ERRORS: tuple[type[Exception], ...] = (
+    sa_exc.OperationalError,
+    sa_exc.InterfaceError,
+    sa_exc.DisconnectionError,
+    sa_exc.TimeoutError,
+)
+
+
+def outage_error(exc: Exception) -> UnavailableError:
+    """The 503 answer to a database outage (the driver's first line as the reason)."""
+    orig = getattr(exc, "orig", None)
+    reason = str(orig if orig is not None else exc).strip() or type(exc).__name__
+    return UnavailableError(f"database unreachable: {reason.splitlines()[0]}")
+
+
+async def _outage(request: Request, exc: Exception) -> ProblemResponse:
+    _log.warning("database unavailable: %s", exc.__class__.__name__)
+    return await _service_error(request, outage_error(exc))
+
+
 async def _unexpected(_request: Request, exc: Exception) -> ProblemResponse:
     _log.exception("unhandled error", exc_info=exc)
     return problem(500, "Internal error", "an unexpected error occurred", slug="internal-error")
@@ -85,7 +108,14 @@ def install(app: FastAPI) -> None:
     app.add_exception_handler(ServiceError, _service_error)
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_exception_handler(StarletteHTTPException, _http_error)
+    for cls in OUTAGE_ERRORS:
+        app.add_exception_handler(cls, _outage)
     app.add_exception_handler(Exception, _unexpected)
+
+
+_RETRY_AFTER = {
+    "Retry-After": {"description": "seconds to wait before retrying", "schema": {"type": "integer"}}
+}
 
 
 def problem_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
@@ -98,6 +128,7 @@ def problem_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
         413: ("payload-too-large", "Payload too large", "the body exceeds 536870912 bytes"),
         415: ("unsupported-media-type", "Unsupported media type", "unsupported content type"),
         422: ("invalid-input", "Invalid input", "invalid configuration: config.mount: ..."),
+        429: ("rate-limited", "Too many requests", "upload rate limit 60/minute reached"),
         503: ("unavailable", "Service unavailable", "database unreachable"),
     }
     out: dict[int | str, dict[str, Any]] = {}
@@ -105,6 +136,7 @@ def problem_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
         slug, title, detail = examples[c]
         out[c] = {
             "description": title,
+            **({"headers": _RETRY_AFTER} if c in (429, 503) else {}),
             "content": {
                 PROBLEM_MEDIA_TYPE: {
                     "example": {

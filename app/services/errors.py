@@ -109,6 +109,22 @@ class ForbiddenError(ServiceError):
 
 
 class UnavailableError(ServiceError):
+    """The database (or another dependency) is unreachable: try again after ``Retry-After``."""
+
     status = 503
     slug = "unavailable"
     title = "Service unavailable"
+
+    def __init__(self, detail: str, *, retry_after_s: int = 5) -> None:
+        super().__init__(detail)
+        self.headers = {"Retry-After": str(retry_after_s)}
+
+
+class RateLimitedError(ServiceError):
+    status = 429
+    slug = "rate-limited"
+    title = "Too many requests"
+
+    def __init__(self, detail: str, *, retry_after_s: int) -> None:
+        super().__init__(detail, extra={"retry_after_s": retry_after_s})
+        self.headers = {"Retry-After": str(retry_after_s)}

@@ -8,7 +8,7 @@ from sqlalchemy.exc import SQLAlchemyError
 
 from app import metrics
 from app.api.deps import SessionDep, Viewer
-from app.api.problems import problem_responses
+from app.api.problems import outage_error, problem_responses
 from app.db.migrate import current_revision
 from app.services.errors import UnavailableError
 
@@ -46,9 +46,7 @@ def readyz(request: Request, session: SessionDep) -> dict[str, str]:
         session.rollback()
         rev = current_revision(engine)  # type: ignore[arg-type]
     except SQLAlchemyError as exc:
-        orig = getattr(exc, "orig", None)
-        reason = str(orig if orig is not None else exc).strip() or type(exc).__name__
-        raise UnavailableError(f"database unreachable: {reason.splitlines()[0]}") from None
+        raise outage_error(exc) from None
     head = request.app.state.head_revision
     if rev != head:
         raise UnavailableError(
