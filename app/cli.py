@@ -38,6 +38,9 @@ def _build_parser() -> argparse.ArgumentParser:
     akc = aks.add_parser("create", help="create a key; prints it alone on the last line")
     akc.add_argument("--name", required=True)
     akc.add_argument("--role", required=True, choices=["viewer", "operator", "admin"])
+    akr = aks.add_parser("revoke", help="revoke a key (the last admin key only with --force)")
+    akr.add_argument("key_id", type=int, metavar="ID")
+    akr.add_argument("--force", action="store_true", help="also revoke the last active admin key")
 
     e = sub.add_parser("estimate", help="offline bias estimation from CSV passes (no database)")
     e.add_argument("passes", nargs="+", metavar="PASS.csv")
@@ -107,8 +110,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("database is at the latest migration")
         return 0
     if cmd == "apikey":
-        from app.services.auth import create_api_key_cli
+        from app.services.auth import create_api_key_cli, revoke_api_key_cli
 
+        if args.apikey_command == "revoke":
+            return revoke_api_key_cli(args.key_id, force=args.force)
         return create_api_key_cli(name=args.name, role=args.role)
     if cmd == "estimate":
         from app.offline import estimate_command

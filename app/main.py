@@ -13,6 +13,7 @@ from fastapi import FastAPI
 
 from app import __version__
 from app.api import problems
+from app.api.deps import install_auth_first
 from app.api.middleware import RequestContextMiddleware
 from app.api.routes import bias, corrected, estimations, health, jobs, keys, passes, spacecraft
 from app.db.migrate import head_revision
@@ -89,6 +90,7 @@ def create_app(
     for r in (estimations.router, jobs.router, bias.router, corrected.router):
         app.include_router(r, prefix=API_PREFIX)
     install_ui(app)
+    install_auth_first(app)
     _problem_validation_schema(app)
     return app
 

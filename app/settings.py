@@ -36,8 +36,24 @@ class Settings(BaseSettings):
         30.0, ge=0, description="on SIGTERM, time to finish the current job before releasing it"
     )
     scheduler_poll_s: float = Field(30.0, gt=0)
+    # per-key rate limits ("limits" notation, e.g. "120/minute"; empty: no limit)
+    upload_rate_limit: str = Field("120/minute", description="pass uploads per key")
+    estimation_rate_limit: str = Field("30/minute", description="estimation requests per key")
+    # dashboard sessions
+    ui_session_ttl_s: float = Field(8 * 3600.0, gt=0, description="a session's longest life")
+    ui_session_idle_s: float = Field(1800.0, gt=0, description="idle time that ends a session")
     # alerts
     bias_alert_sigma: float = Field(5.0, gt=0, description="flag a bias change above k sigma")
+
+    @field_validator("upload_rate_limit", "estimation_rate_limit")
+    @classmethod
+    def _rate(cls, v: str) -> str:
+        from limits import parse_many
+
+        v = v.strip()
+        if v:
+            parse_many(v)  # ValueError names the bad part
+        return v
 
     @field_validator("database_url")
     @classmethod

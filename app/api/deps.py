@@ -6,12 +6,20 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 from typing import Annotated, Any
 
-from fastapi import Depends, Path, Query, Request
+from fastapi import Depends, FastAPI, Path, Query, Request
+from fastapi.dependencies.models import Dependant
+from fastapi.exceptions import RequestValidationError
+from fastapi.routing import APIRoute
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session, sessionmaker
+from starlette.concurrency import run_in_threadpool
+from starlette.responses import Response
 
+from app.api.problems import service_error_response, validation_error_response
+from app.api.ratelimit import RateLimits
 from app.db.session import write_session
-from app.services.auth import Principal, authenticate, require
+from app.services.auth import ROLES, Principal, authenticate_request, require
+from app.services.errors import ServiceError
 from app.settings import Settings
 
 _bearer = HTTPBearer(
@@ -34,7 +42,7 @@ def get_sessionmaker(request: Request) -> sessionmaker[Session]:
 _READ_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 
 
-def get_session(request: Request) -> Iterator[Session]:
+def get_open_session(request: Request) -> Iterator[Session]:
     """The request's session: a writer (SQLite ``BEGIN IMMEDIATE``) for every method that may
     change something, so a read-then-write never meets a stale snapshot (``app.db.session``)."""
     factory = get_sessionmaker(request)
@@ -48,7 +56,8 @@ def get_session(request: Request) -> Iterator[Session]:
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 SessionFactoryDep = Annotated[sessionmaker[Session], Depends(get_sessionmaker)]
-SessionDep = Annotated[Session, Depends(get_session)]
+#: a session without a caller (readiness)
+OpenSessionDep = Annotated[Session, Depends(get_open_session)]
 
 
 def current_principal(
@@ -56,9 +65,13 @@ def current_principal(
     creds: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
 ) -> Principal:
     """The caller, from a short session of its own (so no transaction stays open while a
-    large upload body is read)."""
-    with get_sessionmaker(request)() as session:
-        principal = authenticate(session, creds.credentials if creds else None)
+    large upload body is read); records the key's last use."""
+    found = getattr(request.state, "principal", None)
+    if isinstance(found, Principal):
+        return found
+    principal = authenticate_request(
+        get_sessionmaker(request), creds.credentials if creds else None
+    )
     request.state.principal = principal
     return principal
 
@@ -71,8 +84,65 @@ def require_role(role: str) -> Callable[[Principal], Principal]:
         return require(principal, role)
 
     check.__name__ = f"require_{role}"
+    check.magbias_role = role  # type: ignore[attr-defined]
     return check
 
+
+def rate_limited(kind: str) -> Callable[[Request, Principal], None]:
+    """A dependency counting the call against the caller's ``kind`` rate limit
+    (app.api.ratelimit); 429 when over. Resolved before an upload body is read."""
+
+    def check(request: Request, principal: CurrentPrincipal) -> None:
+        limits: RateLimits = request.app.state.rate_limits
+        limits.hit(kind, principal)
+
+    check.__name__ = f"rate_limited_{kind}"
+    return check
+
+
+def _roles(dependant: Dependant) -> list[str]:
+    role = getattr(dependant.call, "magbias_role", None)
+    found = [str(role)] if role is not None else []
+    for sub in dependant.dependencies:
+        found += _roles(sub)
+    return found
+
+
+def install_auth_first(app: FastAPI) -> None:
+    """Authentication and role come before the body: FastAPI parses a JSON body before it
+    resolves dependencies, so a malformed body would answer 422 to anyone. The handler of
+    request-validation errors first checks the caller of a route that needs a role and
+    answers 401/403 when that fails; else the 422 as usual. Also sets up the rate limits."""
+    app.state.rate_limits = RateLimits(app.state.settings)
+
+    async def validation_error(request: Request, exc: Exception) -> Response:
+        route = request.scope.get("route")
+        roles = _roles(route.dependant) if isinstance(route, APIRoute) else []
+        if roles and not isinstance(getattr(request.state, "principal", None), Principal):
+            try:
+                principal = await run_in_threadpool(
+                    authenticate_request, get_sessionmaker(request), _bearer_key(request)
+                )
+                require(principal, max(roles, key=ROLES.index))
+            except ServiceError as err:
+                return service_error_response(err)
+        return await validation_error_response(request, exc)
+
+    app.add_exception_handler(RequestValidationError, validation_error)
+
+
+def _bearer_key(request: Request) -> str | None:
+    scheme, _, credentials = request.headers.get("authorization", "").partition(" ")
+    return (credentials.strip() or None) if scheme.lower() == "bearer" else None
+
+
+def get_session(request: Request, _: CurrentPrincipal) -> Iterator[Session]:
+    """:func:`get_open_session` for an authenticated caller: the caller is checked (and its
+    last use recorded) before the request's transaction starts."""
+    yield from get_open_session(request)
+
+
+SessionDep = Annotated[Session, Depends(get_session)]
 
 Viewer = Annotated[Principal, Depends(require_role("viewer"))]
 Operator = Annotated[Principal, Depends(require_role("operator"))]

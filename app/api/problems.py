@@ -49,14 +49,18 @@ def _field(loc: tuple[Any, ...] | list[Any]) -> str:
     return ".".join(str(p) for p in loc)
 
 
-async def _service_error(_request: Request, exc: Exception) -> ProblemResponse:
-    assert isinstance(exc, ServiceError)
+def service_error_response(exc: ServiceError) -> ProblemResponse:
     return problem(
         exc.status, exc.title, exc.detail, slug=exc.slug, headers=exc.headers or None, **exc.extra
     )
 
 
-async def _validation_error(_request: Request, exc: Exception) -> ProblemResponse:
+async def _service_error(_request: Request, exc: Exception) -> ProblemResponse:
+    assert isinstance(exc, ServiceError)
+    return service_error_response(exc)
+
+
+async def validation_error_response(_request: Request, exc: Exception) -> ProblemResponse:
     assert isinstance(exc, RequestValidationError)
     errors = [
         {"field": _field(e.get("loc", ())), "message": e.get("msg", "")} for e in exc.errors()
@@ -106,7 +110,7 @@ async def _unexpected(_request: Request, exc: Exception) -> ProblemResponse:
 
 def install(app: FastAPI) -> None:
     app.add_exception_handler(ServiceError, _service_error)
-    app.add_exception_handler(RequestValidationError, _validation_error)
+    app.add_exception_handler(RequestValidationError, validation_error_response)
     app.add_exception_handler(StarletteHTTPException, _http_error)
     for cls in OUTAGE_ERRORS:
         app.add_exception_handler(cls, _outage)

@@ -9,24 +9,41 @@ from __future__ import annotations
 
 import datetime as dt
 import hashlib
+import logging
 import os
 import secrets
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from sqlalchemy import func, select
-from sqlalchemy.orm import Session
+from sqlalchemy import func, select, update
+from sqlalchemy.exc import OperationalError
+from sqlalchemy.orm import Session, sessionmaker
 
-from app.db.models import ApiKey, utcnow
+from app.db.models import ApiKey, UiSession, utcnow
 from app.text_rules import require_name
 
-from .errors import ForbiddenError, InvalidInputError, NotFoundError, UnauthorizedError
+from .errors import (
+    ConflictError,
+    ForbiddenError,
+    InvalidInputError,
+    NotFoundError,
+    UnauthorizedError,
+)
 
 KEY_PREFIX = "mbk_"
 ROLES: tuple[str, ...] = ("viewer", "operator", "admin")
 _RANK = {r: i for i, r in enumerate(ROLES)}
 BOOTSTRAP_KEY_NAME = "bootstrap-admin"
 BOOTSTRAP_KEY_FILE = "magbias-admin.key"
+#: ``last_used_at`` of a key is written at most this often (seconds) per key
+LAST_USED_RESOLUTION_S = 60.0
+_log = logging.getLogger("magbias.auth")
+
+
+class LastAdminKeyError(ConflictError):
+    slug = "last-admin-key"
+    title = "Last admin key"
 
 
 @dataclass(frozen=True)
@@ -64,8 +81,8 @@ def create_key(session: Session, *, name: str, role: str) -> tuple[ApiKey, str]:
     return rec, key
 
 
-def authenticate(session: Session, key: str | None) -> Principal:
-    """The principal of a bearer key; UnauthorizedError if missing, unknown or revoked."""
+def active_key(session: Session, key: str | None) -> ApiKey:
+    """The record of an active bearer key; UnauthorizedError if missing, unknown or revoked."""
     if not key:
         raise UnauthorizedError("an API key is required: send 'Authorization: Bearer <key>'")
     rec = session.execute(
@@ -73,7 +90,41 @@ def authenticate(session: Session, key: str | None) -> Principal:
     ).scalar_one_or_none()
     if rec is None or rec.revoked_at is not None:
         raise UnauthorizedError("unknown or revoked API key")
+    return rec
+
+
+def principal_of(rec: ApiKey) -> Principal:
     return Principal(key_id=rec.id, name=rec.name, role=rec.role)
+
+
+def authenticate(session: Session, key: str | None) -> Principal:
+    """The principal of a bearer key; UnauthorizedError if missing, unknown or revoked."""
+    return principal_of(active_key(session, key))
+
+
+def record_use(factory: sessionmaker[Session], rec: ApiKey) -> None:
+    """Set ``last_used_at`` of ``rec`` to now, at most every LAST_USED_RESOLUTION_S (so that
+    most requests write nothing). A database too busy to take the write skips it."""
+    from app.db.session import write_session
+
+    now = utcnow()
+    last = rec.last_used_at
+    if last is not None and (now - last).total_seconds() < LAST_USED_RESOLUTION_S:
+        return
+    try:
+        with write_session(factory) as s:
+            s.execute(update(ApiKey).where(ApiKey.id == rec.id).values(last_used_at=now))
+            s.commit()
+    except OperationalError as exc:  # never fail a request for its bookkeeping
+        _log.warning("last use of key %s not recorded: %s", rec.id, exc.__class__.__name__)
+
+
+def authenticate_request(factory: sessionmaker[Session], key: str | None) -> Principal:
+    """:func:`authenticate` in a short session of its own, recording the key's last use."""
+    with factory() as session:
+        rec = active_key(session, key)
+    record_use(factory, rec)
+    return principal_of(rec)
 
 
 def require(principal: Principal, role: str) -> Principal:
@@ -88,14 +139,40 @@ def list_keys(session: Session) -> list[ApiKey]:
     return list(session.execute(select(ApiKey).order_by(ApiKey.id)).scalars())
 
 
-def revoke_key(session: Session, key_id: int) -> ApiKey:
+def revoke_key(session: Session, key_id: int, *, force: bool = False) -> ApiKey:
+    """Revoke a key (its dashboard sessions end with it). The last active admin key is kept
+    (LastAdminKeyError, 409) unless ``force``: without it nobody could manage keys any more.
+    Call in a writer session (on PostgreSQL the active admin rows are locked)."""
     rec = session.get(ApiKey, key_id)
     if rec is None:
         raise NotFoundError(f"API key {key_id} not found")
-    if rec.revoked_at is None:
-        rec.revoked_at = utcnow()
-        session.commit()
+    if rec.revoked_at is not None:
+        return rec
+    if rec.role == "admin" and not force:
+        q = select(ApiKey.id).where(ApiKey.role == "admin", ApiKey.revoked_at.is_(None))
+        if session.get_bind().dialect.name == "postgresql":
+            q = q.with_for_update()
+        others = [i for i in session.execute(q).scalars() if i != rec.id]
+        if not others:
+            raise LastAdminKeyError(
+                f"API key {key_id} is the last active admin key; create another admin key "
+                "before revoking it (the command line can force it: "
+                "'magbias apikey revoke --force')",
+                extra={"key_id": key_id, "reason": "last-admin-key"},
+            )
+    rec.revoked_at = utcnow()
+    end_key_sessions(session, rec.id)
+    session.commit()
     return rec
+
+
+def end_key_sessions(session: Session, key_id: int) -> None:
+    """End every open dashboard session of a key (no commit)."""
+    session.execute(
+        update(UiSession)
+        .where(UiSession.key_id == key_id, UiSession.ended_at.is_(None))
+        .values(ended_at=utcnow())
+    )
 
 
 def has_admin_key(session: Session) -> bool:
@@ -121,6 +198,25 @@ def ensure_bootstrap_admin(session: Session, key_file: Path | None = None) -> st
     finally:
         os.close(fd)
     return key
+
+
+def revoke_api_key_cli(key_id: int, *, force: bool) -> int:
+    """``magbias apikey revoke ID [--force]``."""
+    from app.db.session import make_engine, make_sessionmaker, write_session
+    from app.settings import get_settings
+
+    engine = make_engine(get_settings().database_url)
+    try:
+        with write_session(make_sessionmaker(engine)) as session:
+            try:
+                rec = revoke_key(session, key_id, force=force)
+            except (NotFoundError, LastAdminKeyError) as exc:
+                print(f"error: {exc.detail}", file=sys.stderr)
+                return 1
+            print(f"revoked {rec.role} key {rec.name!r} (id {rec.id})")
+    finally:
+        engine.dispose()
+    return 0
 
 
 def create_api_key_cli(name: str, role: str) -> int:

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Response, status
+from fastapi import APIRouter, Depends, Response, status
 from pydantic import BaseModel, ConfigDict, Field
 
-from app.api.deps import Id, Operator, SessionDep, SettingsDep
+from app.api.deps import Id, Operator, SessionDep, SettingsDep, rate_limited
 from app.api.params import UnixSeconds, parse_time
 from app.api.problems import problem_responses
 from app.services import estimates as svc
@@ -70,7 +70,7 @@ class JobAccepted(BaseModel):
         "is merged (RFC 7396) over the stored configuration and validated (422 naming the "
         "field). Role: operator."
     ),
-    responses=problem_responses(401, 403, 404, 422),
+    responses=problem_responses(401, 403, 404, 422, 429),
 )
 def start_estimation(
     spacecraft_id: Id,
@@ -79,6 +79,7 @@ def start_estimation(
     session: SessionDep,
     settings: SettingsDep,
     _: Operator,
+    __: Annotated[None, Depends(rate_limited("estimation"))],
 ) -> JobAccepted:
     t0 = parse_time(body.from_, "from", location="body")
     t1 = parse_time(body.to, "to", location="body")

@@ -7,7 +7,7 @@ from sqlalchemy import text
 from sqlalchemy.exc import SQLAlchemyError
 
 from app import metrics
-from app.api.deps import SessionDep, Viewer
+from app.api.deps import OpenSessionDep, Viewer
 from app.api.problems import outage_error, problem_responses
 from app.db.migrate import current_revision
 from app.services.errors import UnavailableError
@@ -39,7 +39,7 @@ def healthz() -> dict[str, str]:
         **problem_responses(503),
     },
 )
-def readyz(request: Request, session: SessionDep) -> dict[str, str]:
+def readyz(request: Request, session: OpenSessionDep) -> dict[str, str]:
     try:
         session.execute(text("SELECT 1"))
         engine = session.get_bind()

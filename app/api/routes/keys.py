@@ -40,8 +40,12 @@ def list_keys(session: SessionDep, _: Admin) -> list[KeyOut]:
     "/{key_id}",
     response_model=KeyOut,
     summary="Revoke an API key",
-    description="The key stops working at once; the record is kept. Role: admin.",
-    responses=problem_responses(401, 403, 404),
+    description=(
+        "The key stops working at once, its dashboard sessions end; the record is kept. The "
+        "last active admin key cannot be revoked (409, `reason: last-admin-key`): create "
+        "another admin key first. Role: admin."
+    ),
+    responses=problem_responses(401, 403, 404, 409),
 )
 def revoke_key(key_id: Id, session: SessionDep, _: Admin) -> KeyOut:
     return KeyOut.of(auth.revoke_key(session, key_id))

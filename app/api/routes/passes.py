@@ -6,12 +6,21 @@ import logging
 import time
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Query, Request, Response, status
+from fastapi import APIRouter, Depends, Query, Request, Response, status
 from sqlalchemy.orm import Session, sessionmaker
 from starlette.concurrency import run_in_threadpool
 
 from app import metrics
-from app.api.deps import Id, Operator, PageDep, SessionDep, SessionFactoryDep, SettingsDep, Viewer
+from app.api.deps import (
+    Id,
+    Operator,
+    PageDep,
+    SessionDep,
+    SessionFactoryDep,
+    SettingsDep,
+    Viewer,
+    rate_limited,
+)
 from app.api.params import parse_time
 from app.api.problems import problem_responses
 from app.api.schemas import PassOut
@@ -115,7 +124,7 @@ def _sensor_range(session_factory: sessionmaker[Session], spacecraft_id: int) ->
     openapi_extra=_UPLOAD_BODY,
     responses={
         200: {"description": "identical content already stored", "model": PassOut},
-        **problem_responses(401, 403, 404, 409, 413, 415),
+        **problem_responses(401, 403, 404, 409, 413, 415, 429),
         422: {
             "description": "invalid pass",
             "content": {"application/problem+json": {"example": _INVALID_PASS_EXAMPLE}},
@@ -129,6 +138,7 @@ async def upload_pass(
     session_factory: SessionFactoryDep,
     settings: SettingsDep,
     _: Operator,
+    __: Annotated[None, Depends(rate_limited("upload"))],
 ) -> PassOut:
     t0 = time.perf_counter()
     sensor_range_nT = await run_in_threadpool(_sensor_range, session_factory, spacecraft_id)
