@@ -114,23 +114,23 @@ def test_pages_need_a_key(client: TestClient, sc_id: int) -> None:
     assert r.status_code == 401 and "Sign-in required" in r.text
     assert r.headers["content-type"].startswith("text/html")
     # a cookie with an unknown key is refused and cleared
-    client.cookies.set("magbias_ui_key", "mbk_not-a-key", path="/ui")
+    client.cookies.set("magbias_ui_session", "mbk_not-a-key", path="/ui")
     r = client.get("/ui/fleet", follow_redirects=False)
     assert r.status_code == 303
-    assert 'magbias_ui_key=""' in r.headers.get("set-cookie", "")
+    assert 'magbias_ui_session=""' in r.headers.get("set-cookie", "")
 
 
 def test_login_cookie_logout(client: TestClient, keys: dict[str, str]) -> None:
     bad = login(client, "mbk_wrong")
     assert bad.status_code == 401 and "unknown or revoked API key" in bad.text
-    assert "magbias_ui_key" not in client.cookies
+    assert "magbias_ui_session" not in client.cookies
     # the login form's token must match its cookie
     r = client.post("/ui/login", data={"key": keys["viewer"], "token": "forged"})
-    assert r.status_code == 400 and "magbias_ui_key" not in client.cookies
+    assert r.status_code == 400 and "magbias_ui_session" not in client.cookies
 
     ok = login(client, keys["viewer"], nxt="/ui/fleet")
     assert ok.status_code == 303 and ok.headers["location"] == "/ui/fleet"
-    cookie = [c for c in ok.headers.get_list("set-cookie") if c.startswith("magbias_ui_key=")]
+    cookie = [c for c in ok.headers.get_list("set-cookie") if c.startswith("magbias_ui_session=")]
     assert len(cookie) == 1
     attrs = {a.strip().lower() for a in cookie[0].split(";")[1:]}
     assert {"httponly", "samesite=strict", "path=/ui"} <= attrs
@@ -145,7 +145,7 @@ def test_login_cookie_logout(client: TestClient, keys: dict[str, str]) -> None:
     assert client.post("/ui/logout", data={"csrf": "nope"}).status_code == 403
     out = client.post("/ui/logout", data={"csrf": csrf_of(fleet.text)}, follow_redirects=False)
     assert out.status_code == 303 and out.headers["location"] == "/ui/login"
-    assert "magbias_ui_key" not in client.cookies
+    assert "magbias_ui_session" not in client.cookies
     assert client.get("/ui/fleet", follow_redirects=False).status_code == 303
 
 

@@ -1,15 +1,18 @@
-"""Dashboard sign-in: the API key lives in an HttpOnly, SameSite=Strict cookie and is checked
-like a Bearer key (``app.services.auth.authenticate``) on every request, so a revoked key stops
-working at once.
+"""Dashboard sign-in: server-side sessions. Signing in with an API key creates a session
+(``ui_sessions``): the HttpOnly, SameSite=Strict cookie holds a random 256-bit token, the
+database only its sha256. A session ends at its expiry (MAGBIAS_UI_SESSION_TTL_S), after
+MAGBIAS_UI_SESSION_IDLE_S without a request, on sign-out, and when its key is revoked; the key
+itself never leaves the sign-in form.
 
-CSRF: every state-changing form carries a token derived from the key,
-HMAC-SHA256(key, "magbias-ui-csrf-v1"); a page that cannot read the cookie cannot compute it.
+CSRF: every state-changing form carries a token derived from the session token,
+HMAC-SHA256(token, "magbias-ui-csrf-v1"); a page that cannot read the cookie cannot compute it.
 The login form itself is protected by a random token that is also set as a short-lived cookie
 (double submit), so no other site can sign a browser in with a key of its choosing.
 """
 
 from __future__ import annotations
 
+import datetime as dt
 import hashlib
 import hmac
 import secrets
@@ -17,12 +20,18 @@ from dataclasses import dataclass
 from urllib.parse import parse_qs
 
 from fastapi import Request
+from sqlalchemy import select, update
+from sqlalchemy.orm import Session, sessionmaker
 from starlette.responses import Response
 
-from app.services.auth import Principal, authenticate
-from app.services.errors import UnauthorizedError
+from app.db.models import ApiKey, UiSession, utcnow
+from app.db.session import write_session
+from app.services.auth import Principal, active_key, hash_key, principal_of, record_use
+from app.settings import Settings
 
-KEY_COOKIE = "magbias_ui_key"
+KEY_COOKIE = "magbias_ui_session"
+#: ``last_seen_at`` of a session is written at most this often (seconds)
+LAST_SEEN_RESOLUTION_S = 30.0
 LOGIN_COOKIE = "magbias_ui_login"
 COOKIE_PATH = "/ui"
 MAX_FORM_BYTES = 16 * 1024
@@ -65,29 +74,84 @@ def new_login_token() -> str:
     return secrets.token_urlsafe(24)
 
 
+def start_session(factory: sessionmaker[Session], settings: Settings, key: str) -> str:
+    """Sign in with an API key (UnauthorizedError if it is not active): a new session;
+    returns its token (for the cookie only)."""
+    with factory() as s:
+        rec = active_key(s, key)
+    record_use(factory, rec)
+    token = secrets.token_urlsafe(32)
+    now = utcnow()
+    with write_session(factory) as s:
+        s.add(
+            UiSession(
+                token_sha256=hash_key(token),
+                key_id=rec.id,
+                created_at=now,
+                last_seen_at=now,
+                expires_at=now + dt.timedelta(seconds=settings.ui_session_ttl_s),
+            )
+        )
+        s.commit()
+    return token
+
+
+def end_session(factory: sessionmaker[Session], token: str) -> None:
+    """Sign out: the session of ``token`` ends (no-op if unknown)."""
+    with write_session(factory) as s:
+        s.execute(
+            update(UiSession)
+            .where(UiSession.token_sha256 == hash_key(token), UiSession.ended_at.is_(None))
+            .values(ended_at=utcnow())
+        )
+        s.commit()
+
+
+def session_principal(factory: sessionmaker[Session], settings: Settings, token: str) -> Principal:
+    """The caller of an open session (LoginRequiredError if unknown, ended, expired, idle or
+    its key revoked); records the session's and the key's last use."""
+    now = utcnow()
+    with factory() as s:
+        row = s.execute(
+            select(UiSession, ApiKey)
+            .join(ApiKey, ApiKey.id == UiSession.key_id)
+            .where(UiSession.token_sha256 == hash_key(token))
+        ).one_or_none()
+    if row is None:
+        raise LoginRequiredError("unknown session; sign in again")
+    sess, rec = row
+    idle_s = (now - sess.last_seen_at).total_seconds()
+    if sess.ended_at is not None or rec.revoked_at is not None:
+        raise LoginRequiredError("the session has ended; sign in again")
+    if now >= sess.expires_at or idle_s >= settings.ui_session_idle_s:
+        raise LoginRequiredError("the session has expired; sign in again")
+    if idle_s >= LAST_SEEN_RESOLUTION_S:
+        with write_session(factory) as s:
+            s.execute(update(UiSession).where(UiSession.id == sess.id).values(last_seen_at=now))
+            s.commit()
+    record_use(factory, rec)
+    return principal_of(rec)
+
+
 def user_from_request(request: Request) -> UiUser:
     """The caller of a dashboard request (raises LoginRequiredError)."""
-    key = request.cookies.get(KEY_COOKIE)
-    if not key:
+    token = request.cookies.get(KEY_COOKIE)
+    if not token:
         raise LoginRequiredError()
-    with request.app.state.sessionmaker() as session:
-        try:
-            principal = authenticate(session, key)
-        except UnauthorizedError as exc:
-            raise LoginRequiredError(exc.detail) from None
+    principal = session_principal(request.app.state.sessionmaker, request.app.state.settings, token)
     request.state.principal = principal
-    return UiUser(principal=principal, csrf=csrf_token(key))
+    return UiUser(principal=principal, csrf=csrf_token(token))
 
 
 def _secure(request: Request) -> bool:
     return request.url.scheme == "https"
 
 
-def set_key_cookie(response: Response, request: Request, key: str) -> None:
-    """A session cookie (gone when the browser closes), only sent to /ui."""
+def set_key_cookie(response: Response, request: Request, token: str) -> None:
+    """The session cookie (gone when the browser closes), only sent to /ui."""
     response.set_cookie(
         KEY_COOKIE,
-        key,
+        token,
         path=COOKIE_PATH,
         httponly=True,
         samesite="strict",

@@ -23,7 +23,6 @@ from app.api.deps import Id, id_query
 from app.db.models import utcnow
 from app.db.session import write_session
 from app.services import estimates as est_svc
-from app.services.auth import authenticate
 from app.services.errors import ServiceError, UnauthorizedError
 
 from . import views
@@ -33,11 +32,13 @@ from .auth import (
     LoginRequiredError,
     UiUser,
     clear_cookies,
+    end_session,
     new_login_token,
     read_form,
     same_token,
     set_key_cookie,
     set_login_cookie,
+    start_session,
     user_from_request,
 )
 from .auth import LOGIN_COOKIE as LOGIN_COOKIE_NAME
@@ -173,16 +174,17 @@ async def login(request: Request) -> Response:
         return resp
     key = form.get("key", "").strip()
 
-    def check() -> str | None:
-        with request.app.state.sessionmaker() as s:
-            try:
-                authenticate(s, key)
-            except UnauthorizedError as exc:
-                return exc.detail
-        return None
+    def sign_in() -> tuple[str | None, str | None]:
+        try:
+            return start_session(
+                request.app.state.sessionmaker, request.app.state.settings, key
+            ), None
+        except UnauthorizedError as exc:
+            return None, exc.detail
 
-    problem = await run_in_threadpool(check)
-    if problem is not None:
+    signed_in: tuple[str | None, str | None] = await run_in_threadpool(sign_in)
+    session_token, problem = signed_in
+    if session_token is None:
         token = new_login_token()
         resp = page(
             request,
@@ -194,7 +196,7 @@ async def login(request: Request) -> Response:
         return resp
     ok = redirect(nxt)
     clear_cookies(ok, request, (LOGIN_COOKIE_NAME,))
-    set_key_cookie(ok, request, key)
+    set_key_cookie(ok, request, session_token)
     return ok
 
 
@@ -206,6 +208,9 @@ async def logout(request: Request, user: User) -> Response:
         return error_page(request, 413, "Form too large", "forms are limited to 16 KiB", user)
     if not same_token(form.get("csrf"), user.csrf):
         return error_page(request, 403, "Forbidden", "invalid CSRF token", user)
+    await run_in_threadpool(
+        end_session, request.app.state.sessionmaker, request.cookies.get(KEY_COOKIE, "")
+    )
     resp = redirect("/ui/login")
     clear_cookies(resp, request)
     return resp
