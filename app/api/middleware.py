@@ -1,5 +1,7 @@
 """Request context (pure ASGI): request id (``X-Request-ID`` echoed or generated), one
-structured log line per request and the HTTP metrics."""
+structured log line per request and the HTTP metrics; and ``Connection: close`` on an error
+answer sent before the request body was read to its end (the server cannot reuse such a
+connection without reading the rest, so clients are told instead of finding a reset)."""
 
 from __future__ import annotations
 
@@ -36,6 +38,13 @@ def route_template(scope: Scope) -> str:
     return prefix + tpl
 
 
+def _has_body(scope: Scope) -> bool:
+    for k, v in scope.get("headers", ()):
+        if k == b"transfer-encoding" or (k == b"content-length" and v.strip() not in (b"0", b"")):
+            return True
+    return False
+
+
 class RequestContextMiddleware:
     def __init__(self, app: ASGIApp) -> None:
         self.app = app
@@ -54,15 +63,28 @@ class RequestContextMiddleware:
             rid = uuid.uuid4().hex
         scope.setdefault("state", {})["request_id"] = rid
         status = [500]
+        body_done = [not _has_body(scope)]
+
+        async def receive_wrapper() -> Message:
+            message = await receive()
+            kind = message["type"]
+            if kind == "http.disconnect" or (
+                kind == "http.request" and not message.get("more_body", False)
+            ):
+                body_done[0] = True
+            return message
 
         async def send_wrapper(message: Message) -> None:
             if message["type"] == "http.response.start":
                 status[0] = int(message["status"])
-                MutableHeaders(scope=message).append("X-Request-ID", rid)
+                headers = MutableHeaders(scope=message)
+                headers.append("X-Request-ID", rid)
+                if status[0] >= 400 and not body_done[0] and "connection" not in headers:
+                    headers["Connection"] = "close"
             await send(message)
 
         try:
-            await self.app(scope, receive, send_wrapper)
+            await self.app(scope, receive_wrapper, send_wrapper)
         finally:
             duration = time.perf_counter() - start
             template = route_template(scope)

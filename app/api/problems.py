@@ -15,6 +15,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from sqlalchemy import exc as sa_exc
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 from app.services.errors import ServiceError, UnavailableError
 
@@ -69,7 +70,21 @@ async def validation_error_response(_request: Request, exc: Exception) -> Proble
     return problem(422, "Invalid request", detail, slug="invalid-request", errors=errors)
 
 
-async def _http_error(_request: Request, exc: Exception) -> ProblemResponse:
+_METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS")
+
+
+def allowed_methods(request: Request) -> list[str]:
+    """Every method some route of the app answers at the request's path."""
+    routes = request.app.router.routes
+    allowed = []
+    for method in _METHODS:
+        scope = {**request.scope, "method": method}
+        if any(route.matches(scope)[0] == Match.FULL for route in routes):
+            allowed.append(method)
+    return allowed
+
+
+async def _http_error(request: Request, exc: Exception) -> ProblemResponse:
     assert isinstance(exc, StarletteHTTPException)
     from http import HTTPStatus
 
@@ -77,8 +92,10 @@ async def _http_error(_request: Request, exc: Exception) -> ProblemResponse:
         title = HTTPStatus(exc.status_code).phrase
     except ValueError:
         title = "Error"
-    headers = dict(exc.headers) if exc.headers else None
-    return problem(exc.status_code, title, str(exc.detail), headers=headers)
+    headers = dict(exc.headers) if exc.headers else {}
+    if exc.status_code == 405:  # a route answers only its own methods: name all of the path's
+        headers["Allow"] = ", ".join(allowed_methods(request))
+    return problem(exc.status_code, title, str(exc.detail), headers=headers or None)
 
 
 #: driver errors that mean the database cannot be used right now (down, restarting, refusing
