@@ -13,9 +13,14 @@ from fastapi.routing import APIRoute
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session, sessionmaker
 from starlette.concurrency import run_in_threadpool
+from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.responses import Response
 
-from app.api.problems import service_error_response, validation_error_response
+from app.api.problems import (
+    http_error_response,
+    service_error_response,
+    validation_error_response,
+)
 from app.api.ratelimit import RateLimits
 from app.db.session import write_session
 from app.services.auth import ROLES, Principal, authenticate_request, require
@@ -115,7 +120,7 @@ def install_auth_first(app: FastAPI) -> None:
     answers 401/403 when that fails; else the 422 as usual. Also sets up the rate limits."""
     app.state.rate_limits = RateLimits(app.state.settings)
 
-    async def validation_error(request: Request, exc: Exception) -> Response:
+    async def caller_problem(request: Request) -> Response | None:
         route = request.scope.get("route")
         roles = _roles(route.dependant) if isinstance(route, APIRoute) else []
         if roles and not isinstance(getattr(request.state, "principal", None), Principal):
@@ -126,9 +131,28 @@ def install_auth_first(app: FastAPI) -> None:
                 require(principal, max(roles, key=ROLES.index))
             except ServiceError as err:
                 return service_error_response(err)
-        return await validation_error_response(request, exc)
+        return None
 
+    async def validation_error(request: Request, exc: Exception) -> Response:
+        return await caller_problem(request) or await validation_error_response(request, exc)
+
+    async def http_error(request: Request, exc: Exception) -> Response:
+        # FastAPI answers a body it cannot decode (not UTF-8) with a bare 400, before the
+        # dependencies: the caller first, then 422 naming the body like any invalid body
+        assert isinstance(exc, StarletteHTTPException)
+        if exc.status_code == 400 and exc.detail == _UNPARSABLE_BODY:
+            invalid = RequestValidationError(
+                [{"loc": ("body",), "msg": "not valid JSON text (UTF-8)", "type": "json_invalid"}]
+            )
+            return await validation_error(request, invalid)
+        return await http_error_response(request, exc)
+
+    app.add_exception_handler(StarletteHTTPException, http_error)
     app.add_exception_handler(RequestValidationError, validation_error)
+
+
+#: FastAPI's detail for a request body it could not decode
+_UNPARSABLE_BODY = "There was an error parsing the body"
 
 
 def _bearer_key(request: Request) -> str | None:

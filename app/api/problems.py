@@ -84,7 +84,7 @@ def allowed_methods(request: Request) -> list[str]:
     return allowed
 
 
-async def _http_error(request: Request, exc: Exception) -> ProblemResponse:
+async def http_error_response(request: Request, exc: Exception) -> ProblemResponse:
     assert isinstance(exc, StarletteHTTPException)
     from http import HTTPStatus
 
@@ -128,7 +128,7 @@ async def _unexpected(_request: Request, exc: Exception) -> ProblemResponse:
 def install(app: FastAPI) -> None:
     app.add_exception_handler(ServiceError, _service_error)
     app.add_exception_handler(RequestValidationError, validation_error_response)
-    app.add_exception_handler(StarletteHTTPException, _http_error)
+    app.add_exception_handler(StarletteHTTPException, http_error_response)
     for cls in OUTAGE_ERRORS:
         app.add_exception_handler(cls, _outage)
     app.add_exception_handler(Exception, _unexpected)
