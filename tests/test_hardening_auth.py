@@ -161,3 +161,15 @@ def test_last_use_of_every_key_is_recorded(
     seen = last_used()
     assert seen["operator"] is None
     assert seen["viewer"] >= before and seen["admin"] >= before
+
+
+def test_undecodable_body_is_401_without_key_and_422_with_one(
+    client: TestClient, keys: dict[str, str]
+) -> None:
+    hdr = {"Content-Type": "application/json"}
+    body = b'{"name": "\xff\xfe"}'
+    problem_of(client.post(f"{API}/spacecraft", content=body, headers=hdr), 401)
+    r = client.post(f"{API}/spacecraft", content=body, headers={**hdr, **bearer(keys["viewer"])})
+    problem_of(r, 403)
+    r = client.post(f"{API}/spacecraft", content=body, headers={**hdr, **bearer(keys["admin"])})
+    assert problem_of(r, 422)["errors"][0]["field"] == "body"
