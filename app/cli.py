@@ -17,6 +17,11 @@ def say(msg: str) -> None:
     print(msg, flush=True)
 
 
+def _warn(msg: str) -> None:
+    """An error line of the command (stderr)."""
+    print(msg, file=sys.stderr, flush=True)
+
+
 def _build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="magbias",
@@ -53,6 +58,9 @@ def _add_service_commands(sub: Any) -> None:
     akc.add_argument(
         "--spacecraft", action="append", metavar="NAME", help="limit the key to it (repeatable)"
     )
+    akr = aks.add_parser("revoke", help="revoke a key (the last admin key only with --force)")
+    akr.add_argument("key_id", type=int, metavar="ID")
+    akr.add_argument("--force", action="store_true", help="also revoke the last active admin key")
 
 
 def _add_offline_commands(sub: Any) -> None:
@@ -138,8 +146,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("database is at the latest migration")
         return 0
     if cmd == "apikey":
-        from app.services.auth import create_api_key_cli
+        from app.services.auth import create_api_key_cli, revoke_api_key_cli
 
+        if args.apikey_command == "revoke":
+            return revoke_api_key_cli(args.key_id, force=args.force, say=say, warn=_warn)
         return create_api_key_cli(
             name=args.name, role=args.role, say=say, spacecraft=args.spacecraft
         )

@@ -13,6 +13,7 @@ from fastapi import FastAPI
 from app import __version__
 from app.api import problems
 from app.api.audit_hook import AuditMiddleware
+from app.api.deps import install_auth_first
 from app.api.middleware import RequestContextMiddleware
 from app.api.router import API_PREFIX, api_router, root_router
 from app.db.migrate import head_revision
@@ -84,4 +85,5 @@ def create_app(
     app.include_router(root_router)
     app.include_router(api_router, prefix=API_PREFIX)
     install_ui(app)
+    install_auth_first(app)
     return app

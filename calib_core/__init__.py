@@ -42,7 +42,14 @@ from .telemetry import (
     REQUIRED_COLUMNS,
     Telemetry,
 )
-from .timeutil import iso_to_unix, unix_to_iso, unix_to_iso_array
+from .timeutil import (
+    TIME_MAX_UNIX_S,
+    TIME_MIN_UNIX_S,
+    iso_to_unix,
+    parse_time,
+    unix_to_iso,
+    unix_to_iso_array,
+)
 from .tle import Tle, TleError, parse_omm, parse_tle, parse_tle_text
 
 __all__ = [
@@ -54,6 +61,8 @@ __all__ = [
     "QUATERNION_COLUMNS",
     "REQUIRED_COLUMNS",
     "SECONDS_PER_DAY",
+    "TIME_MAX_UNIX_S",
+    "TIME_MIN_UNIX_S",
     "AttitudeLsConfig",
     "BiasPolynomial",
     "CompanionConfig",
@@ -89,6 +98,7 @@ __all__ = [
     "parse_omm_records",
     "parse_omm_text",
     "parse_orbit_text",
+    "parse_time",
     "parse_tle",
     "parse_tle_text",
     "propagate",

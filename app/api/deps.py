@@ -6,13 +6,27 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 from typing import Annotated
 
-from fastapi import Depends, Query, Request
+from fastapi import Depends, FastAPI, Query, Request
+from fastapi.dependencies.models import Dependant
+from fastapi.exceptions import RequestValidationError
+from fastapi.routing import APIRoute
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session, sessionmaker
+from starlette.concurrency import run_in_threadpool
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.responses import Response
 
+from app.api.problems import (
+    http_error_response,
+    service_error_response,
+    validation_error_response,
+)
+from app.api.ratelimit import RateLimits
 from app.db.session import write_session
+from app.errors import ServiceError
+from app.ids import MAX_ID
 from app.services import scopes
-from app.services.auth import Principal, authenticate, require
+from app.services.auth import ROLES, Principal, authenticate_request, require
 from app.settings import Settings
 
 _bearer = HTTPBearer(
@@ -35,7 +49,7 @@ def get_sessionmaker(request: Request) -> sessionmaker[Session]:
 _READ_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 
 
-def get_session(request: Request) -> Iterator[Session]:
+def get_open_session(request: Request) -> Iterator[Session]:
     """The request's session: a writer (SQLite ``BEGIN IMMEDIATE``) for every method that may
     change something, so a read-then-write never meets a stale snapshot (``app.db.session``)."""
     factory = get_sessionmaker(request)
@@ -49,7 +63,8 @@ def get_session(request: Request) -> Iterator[Session]:
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 SessionFactoryDep = Annotated[sessionmaker[Session], Depends(get_sessionmaker)]
-SessionDep = Annotated[Session, Depends(get_session)]
+#: a session without a caller (readiness)
+OpenSessionDep = Annotated[Session, Depends(get_open_session)]
 
 
 def current_principal(
@@ -57,9 +72,13 @@ def current_principal(
     creds: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
 ) -> Principal:
     """The caller, from a short session of its own (so no transaction stays open while a
-    large upload body is read)."""
-    with get_sessionmaker(request)() as session:
-        principal = authenticate(session, creds.credentials if creds else None)
+    large upload body is read); records the key's last use."""
+    found = getattr(request.state, "principal", None)
+    if isinstance(found, Principal):
+        return found
+    principal = authenticate_request(
+        get_sessionmaker(request), creds.credentials if creds else None
+    )
     request.state.principal = principal
     scopes.check_path(principal, request.path_params)
     return principal
@@ -73,23 +92,99 @@ def require_role(role: str) -> Callable[[Principal], Principal]:
         return require(principal, role)
 
     check.__name__ = f"require_{role}"
+    check.magbias_role = role  # type: ignore[attr-defined]
     return check
 
+
+def rate_limited(kind: str) -> Callable[[Request, Principal], None]:
+    """A dependency counting the call against the caller's ``kind`` rate limit
+    (app.api.ratelimit); 429 when over. Resolved before an upload body is read."""
+
+    def check(request: Request, principal: CurrentPrincipal) -> None:
+        limits: RateLimits = request.app.state.rate_limits
+        limits.hit(kind, principal)
+
+    check.__name__ = f"rate_limited_{kind}"
+    return check
+
+
+def _roles(dependant: Dependant) -> list[str]:
+    role = getattr(dependant.call, "magbias_role", None)
+    found = [str(role)] if role is not None else []
+    for sub in dependant.dependencies:
+        found += _roles(sub)
+    return found
+
+
+def install_auth_first(app: FastAPI) -> None:
+    """Authentication and role come before the body: FastAPI parses a JSON body before it
+    resolves dependencies, so a malformed body would answer 422 to anyone. The handler of
+    request-validation errors first checks the caller of a route that needs a role and
+    answers 401/403 when that fails; else the 422 as usual. Also sets up the rate limits."""
+    app.state.rate_limits = RateLimits(app.state.settings)
+
+    async def caller_problem(request: Request) -> Response | None:
+        route = request.scope.get("route")
+        roles = _roles(route.dependant) if isinstance(route, APIRoute) else []
+        if roles and not isinstance(getattr(request.state, "principal", None), Principal):
+            try:
+                principal = await run_in_threadpool(
+                    authenticate_request, get_sessionmaker(request), _bearer_key(request)
+                )
+                require(principal, max(roles, key=ROLES.index))
+                scopes.check_path(principal, request.path_params)
+            except ServiceError as err:
+                return service_error_response(err)
+        return None
+
+    async def validation_error(request: Request, exc: Exception) -> Response:
+        return await caller_problem(request) or await validation_error_response(request, exc)
+
+    async def http_error(request: Request, exc: Exception) -> Response:
+        # FastAPI answers a body it cannot decode (not UTF-8) with a bare 400, before the
+        # dependencies: the caller first, then 422 naming the body like any invalid body
+        assert isinstance(exc, StarletteHTTPException)
+        if exc.status_code == 400 and exc.detail == _UNPARSABLE_BODY:
+            invalid = RequestValidationError(
+                [{"loc": ("body",), "msg": "not valid JSON text (UTF-8)", "type": "json_invalid"}]
+            )
+            return await validation_error(request, invalid)
+        return await http_error_response(request, exc)
+
+    app.add_exception_handler(StarletteHTTPException, http_error)
+    app.add_exception_handler(RequestValidationError, validation_error)
+
+
+#: FastAPI's detail for a request body it could not decode
+_UNPARSABLE_BODY = "There was an error parsing the body"
+
+
+def _bearer_key(request: Request) -> str | None:
+    scheme, _, credentials = request.headers.get("authorization", "").partition(" ")
+    return (credentials.strip() or None) if scheme.lower() == "bearer" else None
+
+
+def get_session(request: Request, _: CurrentPrincipal) -> Iterator[Session]:
+    """:func:`get_open_session` for an authenticated caller: the caller is checked (and its
+    last use recorded) before the request's transaction starts."""
+    yield from get_open_session(request)
+
+
+SessionDep = Annotated[Session, Depends(get_session)]
 
 Viewer = Annotated[Principal, Depends(require_role("viewer"))]
 Operator = Annotated[Principal, Depends(require_role("operator"))]
 Admin = Annotated[Principal, Depends(require_role("admin"))]
 
 MAX_PAGE = 1000
-
-
+#: the largest id (ids are 64-bit): a larger one answers 422, a smaller unknown one 404
 class Page:
     """``limit`` (default 100, max 1000) and ``offset`` query parameters."""
 
     def __init__(
         self,
         limit: Annotated[int, Query(ge=1, le=MAX_PAGE, description="page size")] = 100,
-        offset: Annotated[int, Query(ge=0, description="rows to skip")] = 0,
+        offset: Annotated[int, Query(ge=0, le=MAX_ID, description="rows to skip")] = 0,
     ) -> None:
         self.limit = limit
         self.offset = offset

@@ -13,9 +13,11 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from sqlalchemy import exc as sa_exc
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
-from app.errors import ServiceError
+from app.errors import ServiceError, UnavailableError
 
 PROBLEM_MEDIA_TYPE = "application/problem+json"
 _log = logging.getLogger("magbias.api")
@@ -48,14 +50,18 @@ def _field(loc: tuple[Any, ...] | list[Any]) -> str:
     return ".".join(str(p) for p in loc)
 
 
-async def _service_error(_request: Request, exc: Exception) -> ProblemResponse:
-    assert isinstance(exc, ServiceError)
+def service_error_response(exc: ServiceError) -> ProblemResponse:
     return problem(
         exc.status, exc.title, exc.detail, slug=exc.slug, headers=exc.headers or None, **exc.extra
     )
 
 
-async def _validation_error(_request: Request, exc: Exception) -> ProblemResponse:
+async def _service_error(_request: Request, exc: Exception) -> ProblemResponse:
+    assert isinstance(exc, ServiceError)
+    return service_error_response(exc)
+
+
+async def validation_error_response(_request: Request, exc: Exception) -> ProblemResponse:
     assert isinstance(exc, RequestValidationError)
     errors = [
         {"field": _field(e.get("loc", ())), "message": e.get("msg", "")} for e in exc.errors()
@@ -64,7 +70,21 @@ async def _validation_error(_request: Request, exc: Exception) -> ProblemRespons
     return problem(422, "Invalid request", detail, slug="invalid-request", errors=errors)
 
 
-async def _http_error(_request: Request, exc: Exception) -> ProblemResponse:
+_METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS")
+
+
+def allowed_methods(request: Request) -> list[str]:
+    """Every method some route of the app answers at the request's path."""
+    routes = request.app.router.routes
+    allowed = []
+    for method in _METHODS:
+        scope = {**request.scope, "method": method}
+        if any(route.matches(scope)[0] == Match.FULL for route in routes):
+            allowed.append(method)
+    return allowed
+
+
+async def http_error_response(request: Request, exc: Exception) -> ProblemResponse:
     assert isinstance(exc, StarletteHTTPException)
     from http import HTTPStatus
 
@@ -72,8 +92,32 @@ async def _http_error(_request: Request, exc: Exception) -> ProblemResponse:
         title = HTTPStatus(exc.status_code).phrase
     except ValueError:
         title = "Error"
-    headers = dict(exc.headers) if exc.headers else None
-    return problem(exc.status_code, title, str(exc.detail), headers=headers)
+    headers = dict(exc.headers) if exc.headers else {}
+    if exc.status_code == 405:  # a route answers only its own methods: name all of the path's
+        headers["Allow"] = ", ".join(allowed_methods(request))
+    return problem(exc.status_code, title, str(exc.detail), headers=headers or None)
+
+
+#: driver errors that mean the database cannot be used right now (down, restarting, refusing
+#: connections, pool exhausted): 503 with Retry-After, never 500
+OUTAGE_ERRORS: tuple[type[Exception], ...] = (
+    sa_exc.OperationalError,
+    sa_exc.InterfaceError,
+    sa_exc.DisconnectionError,
+    sa_exc.TimeoutError,
+)
+
+
+def outage_error(exc: Exception) -> UnavailableError:
+    """The 503 answer to a database outage (the driver's first line as the reason)."""
+    orig = getattr(exc, "orig", None)
+    reason = str(orig if orig is not None else exc).strip() or type(exc).__name__
+    return UnavailableError(f"database unreachable: {reason.splitlines()[0]}")
+
+
+async def _outage(request: Request, exc: Exception) -> ProblemResponse:
+    _log.warning("database unavailable: %s", exc.__class__.__name__)
+    return await _service_error(request, outage_error(exc))
 
 
 async def _unexpected(_request: Request, exc: Exception) -> ProblemResponse:
@@ -83,10 +127,17 @@ async def _unexpected(_request: Request, exc: Exception) -> ProblemResponse:
 
 def install(app: FastAPI) -> None:
     app.add_exception_handler(ServiceError, _service_error)
-    app.add_exception_handler(RequestValidationError, _validation_error)
-    app.add_exception_handler(StarletteHTTPException, _http_error)
+    app.add_exception_handler(RequestValidationError, validation_error_response)
+    app.add_exception_handler(StarletteHTTPException, http_error_response)
+    for cls in OUTAGE_ERRORS:
+        app.add_exception_handler(cls, _outage)
     app.add_exception_handler(Exception, _unexpected)
     _document_validation_errors(app)
+
+
+_RETRY_AFTER = {
+    "Retry-After": {"description": "seconds to wait before retrying", "schema": {"type": "integer"}}
+}
 
 
 def problem_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
@@ -99,6 +150,7 @@ def problem_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
         413: ("payload-too-large", "Payload too large", "the body exceeds 536870912 bytes"),
         415: ("unsupported-media-type", "Unsupported media type", "unsupported content type"),
         422: ("invalid-input", "Invalid input", "invalid configuration: config.mount: ..."),
+        429: ("rate-limited", "Too many requests", "upload rate limit 60/minute reached"),
         503: ("unavailable", "Service unavailable", "database unreachable"),
     }
     out: dict[int | str, dict[str, Any]] = {}
@@ -106,6 +158,7 @@ def problem_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
         slug, title, detail = examples[c]
         out[c] = {
             "description": title,
+            **({"headers": _RETRY_AFTER} if c in (429, 503) else {}),
             "content": {
                 PROBLEM_MEDIA_TYPE: {
                     "example": {

@@ -13,6 +13,7 @@ from app.db.queue import API_STATUS
 from app.db.types import utcnow
 from app.services.orbits import record_norad_id
 from app.services.spacecraft import SpacecraftView
+from app.text_rules import MAX_NAME_CHARS, NAME_PATTERN
 from calib_core import unix_to_iso
 
 EXAMPLE_TLE: Any = [
@@ -64,7 +65,7 @@ class SpacecraftCreate(BaseModel):
         },
     )
 
-    name: str = Field(min_length=1, max_length=200)
+    name: str = Field(min_length=1, max_length=MAX_NAME_CHARS, pattern=NAME_PATTERN)
     norad_id: int = Field(ge=1, le=999_999_999, description="NORAD catalogue number")
     tle: TleLines | None = Field(None, description="[line1, line2]")
     omm: dict[str, Any] | list[dict[str, Any]] | None = Field(
@@ -86,7 +87,7 @@ class SpacecraftPatch(BaseModel):
         },
     )
 
-    name: str | None = Field(None, min_length=1, max_length=200)
+    name: str | None = Field(None, min_length=1, max_length=MAX_NAME_CHARS, pattern=NAME_PATTERN)
     norad_id: int | None = Field(None, ge=1, le=999_999_999)
     config: dict[str, Any] | None = None
     tle: TleLines | None = None
@@ -257,7 +258,7 @@ class KeyCreate(BaseModel):
         extra="forbid",
         json_schema_extra={"examples": [{"name": "ops-uploader", "role": "operator"}]},
     )
-    name: str = Field(min_length=1, max_length=200)
+    name: str = Field(min_length=1, max_length=MAX_NAME_CHARS, pattern=NAME_PATTERN)
     role: Role
     spacecraft: list[str] | None = Field(
         None, description="limit the key to these spacecraft (names); others are 404 to it"

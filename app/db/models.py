@@ -23,14 +23,14 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import Mapped, mapped_column
 
-from .base import Base
+from .base import Base, BigId
 from .types import UtcDateTime, utcnow
 
 
 class Spacecraft(Base):
     __tablename__ = "spacecraft"
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    id: Mapped[int] = mapped_column(BigId, primary_key=True)
     name: Mapped[str] = mapped_column(String(200), unique=True)
     norad_id: Mapped[int] = mapped_column(Integer, index=True)
     #: the full normalised configuration (app.spacecraft_config.SpacecraftConfig, defaults filled)
@@ -48,9 +48,9 @@ class TleRecord(Base):
     __tablename__ = "tles"
     __table_args__ = (UniqueConstraint("spacecraft_id", "line1", "line2"),)
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    id: Mapped[int] = mapped_column(BigId, primary_key=True)
     spacecraft_id: Mapped[int] = mapped_column(
-        ForeignKey("spacecraft.id", ondelete="CASCADE"), index=True
+        BigId, ForeignKey("spacecraft.id", ondelete="CASCADE"), index=True
     )
     epoch_unix: Mapped[float] = mapped_column(Double)
     line1: Mapped[str | None] = mapped_column(String(69), nullable=True)
@@ -71,8 +71,10 @@ class Pass(Base):
         Index("ix_passes_spacecraft_id_start_unix", "spacecraft_id", "start_unix"),
     )
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
-    spacecraft_id: Mapped[int] = mapped_column(ForeignKey("spacecraft.id", ondelete="CASCADE"))
+    id: Mapped[int] = mapped_column(BigId, primary_key=True)
+    spacecraft_id: Mapped[int] = mapped_column(
+        BigId, ForeignKey("spacecraft.id", ondelete="CASCADE")
+    )
     start_unix: Mapped[float] = mapped_column(Double)
     end_unix: Mapped[float] = mapped_column(Double)
     sample_count: Mapped[int] = mapped_column(Integer)
@@ -93,7 +95,7 @@ class PassData(Base):
     __tablename__ = "pass_data"
 
     pass_id: Mapped[int] = mapped_column(
-        ForeignKey("passes.id", ondelete="CASCADE"), primary_key=True
+        BigId, ForeignKey("passes.id", ondelete="CASCADE"), primary_key=True
     )
     blob: Mapped[bytes] = mapped_column(LargeBinary)
 
@@ -103,7 +105,7 @@ class ApiKey(Base):
 
     __tablename__ = "api_keys"
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    id: Mapped[int] = mapped_column(BigId, primary_key=True)
     name: Mapped[str] = mapped_column(String(200))
     role: Mapped[str] = mapped_column(String(16))
     #: the first characters of the key, shown in listings to recognise it
@@ -111,3 +113,23 @@ class ApiKey(Base):
     key_sha256: Mapped[str] = mapped_column(String(64), unique=True)
     created_at: Mapped[dt.datetime] = mapped_column(UtcDateTime(), default=utcnow)
     revoked_at: Mapped[dt.datetime | None] = mapped_column(UtcDateTime(), nullable=True)
+    #: the last authenticated use (recorded at most once a minute)
+    last_used_at: Mapped[dt.datetime | None] = mapped_column(UtcDateTime(), nullable=True)
+
+
+class UiSession(Base):
+    """A dashboard sign-in (app.ui.auth): the cookie holds a random token, only its sha256 is
+    stored. It ends at ``expires_at``, after an idle timeout, on sign-out and when its key is
+    revoked (``ended_at``)."""
+
+    __tablename__ = "ui_sessions"
+
+    id: Mapped[int] = mapped_column(BigId, primary_key=True)
+    token_sha256: Mapped[str] = mapped_column(String(64), unique=True)
+    key_id: Mapped[int] = mapped_column(
+        BigId, ForeignKey("api_keys.id", ondelete="CASCADE"), index=True
+    )
+    created_at: Mapped[dt.datetime] = mapped_column(UtcDateTime(), default=utcnow)
+    last_seen_at: Mapped[dt.datetime] = mapped_column(UtcDateTime(), default=utcnow)
+    expires_at: Mapped[dt.datetime] = mapped_column(UtcDateTime())
+    ended_at: Mapped[dt.datetime | None] = mapped_column(UtcDateTime(), nullable=True)

@@ -14,7 +14,7 @@ from typing import Any
 from sqlalchemy import JSON, Boolean, Double, ForeignKey, Index, Integer, String, Text
 from sqlalchemy.orm import Mapped, mapped_column
 
-from .base import Base
+from .base import Base, BigId
 from .types import UtcDateTime, utcnow
 
 
@@ -25,9 +25,11 @@ class BiasApproval(Base):
     __tablename__ = "bias_approvals"
     __table_args__ = (Index("ix_bias_approvals_spacecraft_id_id", "spacecraft_id", "id"),)
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
-    spacecraft_id: Mapped[int] = mapped_column(ForeignKey("spacecraft.id", ondelete="CASCADE"))
-    estimate_id: Mapped[int] = mapped_column(ForeignKey("estimates.id", ondelete="RESTRICT"))
+    id: Mapped[int] = mapped_column(BigId, primary_key=True)
+    spacecraft_id: Mapped[int] = mapped_column(
+        BigId, ForeignKey("spacecraft.id", ondelete="CASCADE")
+    )
+    estimate_id: Mapped[int] = mapped_column(BigId, ForeignKey("estimates.id", ondelete="RESTRICT"))
     #: [3] nT, magnetometer frame (the total bias: estimates are always of raw = b + ob)
     bias_nT: Mapped[list[float]] = mapped_column(JSON)
     sigma_nT: Mapped[list[float]] = mapped_column(JSON)
@@ -35,12 +37,12 @@ class BiasApproval(Base):
     #: ``sensor.counts_per_nT``
     counts: Mapped[list[int] | None] = mapped_column(JSON, nullable=True)
     counts_per_nT: Mapped[float | None] = mapped_column(Double, nullable=True)
-    approved_by_key_id: Mapped[int] = mapped_column(Integer)
+    approved_by_key_id: Mapped[int] = mapped_column(BigId)
     approved_by: Mapped[str] = mapped_column(String(200))
     approved_at: Mapped[dt.datetime] = mapped_column(UtcDateTime(), default=utcnow)
     #: set when the operator records the uplink
     uplinked_at: Mapped[dt.datetime | None] = mapped_column(UtcDateTime(), nullable=True)
-    uplinked_by_key_id: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    uplinked_by_key_id: Mapped[int | None] = mapped_column(BigId, nullable=True)
     uplinked_by: Mapped[str | None] = mapped_column(String(200), nullable=True)
     #: the time the uplinked bias takes effect on board (Unix s UTC)
     effective_unix: Mapped[float | None] = mapped_column(Double, nullable=True)
@@ -54,16 +56,16 @@ class AuditEntry(Base):
     __tablename__ = "audit_log"
     __table_args__ = (Index("ix_audit_log_at", "at"),)
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    id: Mapped[int] = mapped_column(BigId, primary_key=True)
     at: Mapped[dt.datetime] = mapped_column(UtcDateTime(), default=utcnow)
-    key_id: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    key_id: Mapped[int | None] = mapped_column(BigId, nullable=True)
     key_name: Mapped[str | None] = mapped_column(String(200), nullable=True)
     role: Mapped[str | None] = mapped_column(String(16), nullable=True)
     method: Mapped[str] = mapped_column(String(10))
     route: Mapped[str] = mapped_column(String(300))
     action: Mapped[str] = mapped_column(String(100))
     status: Mapped[int] = mapped_column(Integer)
-    spacecraft_id: Mapped[int | None] = mapped_column(Integer, nullable=True, index=True)
+    spacecraft_id: Mapped[int | None] = mapped_column(BigId, nullable=True, index=True)
     #: path parameters and the ids in the answer (``id``, ``job_id``, ...), never a secret
     target: Mapped[dict[str, Any]] = mapped_column(JSON)
     client: Mapped[str | None] = mapped_column(String(100), nullable=True)
@@ -76,9 +78,9 @@ class Event(Base):
     __tablename__ = "events"
     __table_args__ = (Index("ix_events_spacecraft_id_id", "spacecraft_id", "id"),)
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    id: Mapped[int] = mapped_column(BigId, primary_key=True)
     type: Mapped[str] = mapped_column(String(40))
-    spacecraft_id: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    spacecraft_id: Mapped[int | None] = mapped_column(BigId, nullable=True)
     data: Mapped[dict[str, Any]] = mapped_column(JSON)
     created_at: Mapped[dt.datetime] = mapped_column(UtcDateTime(), default=utcnow)
 
@@ -89,7 +91,7 @@ class Webhook(Base):
 
     __tablename__ = "webhooks"
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    id: Mapped[int] = mapped_column(BigId, primary_key=True)
     url: Mapped[str] = mapped_column(String(2000))
     events: Mapped[list[str]] = mapped_column(JSON)
     secret: Mapped[str] = mapped_column(String(100))
@@ -104,10 +106,10 @@ class WebhookDelivery(Base):
     __tablename__ = "webhook_deliveries"
     __table_args__ = (Index("ix_webhook_deliveries_webhook_id_id", "webhook_id", "id"),)
 
-    id: Mapped[int] = mapped_column(Integer, primary_key=True)
-    webhook_id: Mapped[int] = mapped_column(ForeignKey("webhooks.id", ondelete="CASCADE"))
-    event_id: Mapped[int] = mapped_column(ForeignKey("events.id", ondelete="CASCADE"))
-    job_id: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    id: Mapped[int] = mapped_column(BigId, primary_key=True)
+    webhook_id: Mapped[int] = mapped_column(BigId, ForeignKey("webhooks.id", ondelete="CASCADE"))
+    event_id: Mapped[int] = mapped_column(BigId, ForeignKey("events.id", ondelete="CASCADE"))
+    job_id: Mapped[int | None] = mapped_column(BigId, nullable=True)
     attempt: Mapped[int] = mapped_column(Integer)
     message_id: Mapped[str] = mapped_column(String(100))
     ok: Mapped[bool] = mapped_column(Boolean)
@@ -124,8 +126,8 @@ class KeySpacecraft(Base):
     __tablename__ = "api_key_spacecraft"
 
     key_id: Mapped[int] = mapped_column(
-        ForeignKey("api_keys.id", ondelete="CASCADE"), primary_key=True
+        BigId, ForeignKey("api_keys.id", ondelete="CASCADE"), primary_key=True
     )
     spacecraft_id: Mapped[int] = mapped_column(
-        ForeignKey("spacecraft.id", ondelete="CASCADE"), primary_key=True
+        BigId, ForeignKey("spacecraft.id", ondelete="CASCADE"), primary_key=True
     )

@@ -16,6 +16,7 @@ from app.db.models import Spacecraft, TleRecord
 from app.db.types import utcnow
 from app.errors import DuplicateNameError, InvalidInputError, InvalidTleError, NotFoundError
 from app.spacecraft_config import SpacecraftConfig
+from app.text_rules import require_name
 from calib_core import Tle, TleError, parse_tle
 
 from . import orbits
@@ -154,6 +155,7 @@ def _latest_tles(session: Session, ids: list[int]) -> dict[int, TleRecord]:
 
 
 def _name_taken(session: Session, name: str, exclude_id: int | None = None) -> None:
+    require_name(name)
     q = select(Spacecraft.id).where(Spacecraft.name == name)
     if exclude_id is not None:
         q = q.where(Spacecraft.id != exclude_id)

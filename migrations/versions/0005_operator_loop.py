@@ -11,6 +11,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import sqlalchemy as sa
+
+#: 64-bit ids (INTEGER on SQLite, where it is 64-bit and keeps the rowid primary key)
+_BIGID = sa.BigInteger().with_variant(sa.Integer(), "sqlite")
 from alembic import op
 
 revision: str = "0005"
@@ -26,18 +29,18 @@ def _ts() -> sa.DateTime:
 def upgrade() -> None:
     op.create_table(
         "bias_approvals",
-        sa.Column("id", sa.Integer(), nullable=False),
-        sa.Column("spacecraft_id", sa.Integer(), nullable=False),
-        sa.Column("estimate_id", sa.Integer(), nullable=False),
+        sa.Column("id", _BIGID, nullable=False),
+        sa.Column("spacecraft_id", _BIGID, nullable=False),
+        sa.Column("estimate_id", _BIGID, nullable=False),
         sa.Column("bias_nT", sa.JSON(), nullable=False),
         sa.Column("sigma_nT", sa.JSON(), nullable=False),
         sa.Column("counts", sa.JSON(), nullable=True),
         sa.Column("counts_per_nT", sa.Double(), nullable=True),
-        sa.Column("approved_by_key_id", sa.Integer(), nullable=False),
+        sa.Column("approved_by_key_id", _BIGID, nullable=False),
         sa.Column("approved_by", sa.String(length=200), nullable=False),
         sa.Column("approved_at", _ts(), nullable=False),
         sa.Column("uplinked_at", _ts(), nullable=True),
-        sa.Column("uplinked_by_key_id", sa.Integer(), nullable=True),
+        sa.Column("uplinked_by_key_id", _BIGID, nullable=True),
         sa.Column("uplinked_by", sa.String(length=200), nullable=True),
         sa.Column("effective_unix", sa.Double(), nullable=True),
         sa.Column("note", sa.String(length=500), nullable=True),
@@ -60,16 +63,16 @@ def upgrade() -> None:
     )
     op.create_table(
         "audit_log",
-        sa.Column("id", sa.Integer(), nullable=False),
+        sa.Column("id", _BIGID, nullable=False),
         sa.Column("at", _ts(), nullable=False),
-        sa.Column("key_id", sa.Integer(), nullable=True),
+        sa.Column("key_id", _BIGID, nullable=True),
         sa.Column("key_name", sa.String(length=200), nullable=True),
         sa.Column("role", sa.String(length=16), nullable=True),
         sa.Column("method", sa.String(length=10), nullable=False),
         sa.Column("route", sa.String(length=300), nullable=False),
         sa.Column("action", sa.String(length=100), nullable=False),
         sa.Column("status", sa.Integer(), nullable=False),
-        sa.Column("spacecraft_id", sa.Integer(), nullable=True),
+        sa.Column("spacecraft_id", _BIGID, nullable=True),
         sa.Column("target", sa.JSON(), nullable=False),
         sa.Column("client", sa.String(length=100), nullable=True),
         sa.Column("request_id", sa.String(length=128), nullable=True),
@@ -79,9 +82,9 @@ def upgrade() -> None:
     op.create_index(op.f("ix_audit_log_spacecraft_id"), "audit_log", ["spacecraft_id"])
     op.create_table(
         "events",
-        sa.Column("id", sa.Integer(), nullable=False),
+        sa.Column("id", _BIGID, nullable=False),
         sa.Column("type", sa.String(length=40), nullable=False),
-        sa.Column("spacecraft_id", sa.Integer(), nullable=True),
+        sa.Column("spacecraft_id", _BIGID, nullable=True),
         sa.Column("data", sa.JSON(), nullable=False),
         sa.Column("created_at", _ts(), nullable=False),
         sa.PrimaryKeyConstraint("id", name=op.f("pk_events")),
@@ -89,7 +92,7 @@ def upgrade() -> None:
     op.create_index("ix_events_spacecraft_id_id", "events", ["spacecraft_id", "id"])
     op.create_table(
         "webhooks",
-        sa.Column("id", sa.Integer(), nullable=False),
+        sa.Column("id", _BIGID, nullable=False),
         sa.Column("url", sa.String(length=2000), nullable=False),
         sa.Column("events", sa.JSON(), nullable=False),
         sa.Column("secret", sa.String(length=100), nullable=False),
@@ -100,10 +103,10 @@ def upgrade() -> None:
     )
     op.create_table(
         "webhook_deliveries",
-        sa.Column("id", sa.Integer(), nullable=False),
-        sa.Column("webhook_id", sa.Integer(), nullable=False),
-        sa.Column("event_id", sa.Integer(), nullable=False),
-        sa.Column("job_id", sa.Integer(), nullable=True),
+        sa.Column("id", _BIGID, nullable=False),
+        sa.Column("webhook_id", _BIGID, nullable=False),
+        sa.Column("event_id", _BIGID, nullable=False),
+        sa.Column("job_id", _BIGID, nullable=True),
         sa.Column("attempt", sa.Integer(), nullable=False),
         sa.Column("message_id", sa.String(length=100), nullable=False),
         sa.Column("ok", sa.Boolean(), nullable=False),
@@ -130,8 +133,8 @@ def upgrade() -> None:
     )
     op.create_table(
         "api_key_spacecraft",
-        sa.Column("key_id", sa.Integer(), nullable=False),
-        sa.Column("spacecraft_id", sa.Integer(), nullable=False),
+        sa.Column("key_id", _BIGID, nullable=False),
+        sa.Column("spacecraft_id", _BIGID, nullable=False),
         sa.ForeignKeyConstraint(
             ["key_id"],
             ["api_keys.id"],

@@ -12,6 +12,7 @@ from app.api.deps import Operator, SessionDep, Viewer
 from app.api.params import parse_time
 from app.api.problems import problem_responses
 from app.errors import InvalidInputError
+from app.ids import MAX_ID, Id, id_query
 from app.services import approvals as svc
 
 router = APIRouter(prefix="/spacecraft/{spacecraft_id}/bias", tags=["approvals"])
@@ -58,7 +59,7 @@ def _ok(example: Any, code: int = 200) -> dict[int | str, dict[str, Any]]:
 
 class ApprovalIn(BaseModel):
     model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{"estimate_id": 12}]})
-    estimate_id: int = Field(description="the estimate to approve for uplink")
+    estimate_id: int = Field(ge=1, le=MAX_ID, description="the estimate to approve for uplink")
 
 
 class UplinkIn(BaseModel):
@@ -85,7 +86,7 @@ class UplinkIn(BaseModel):
     responses={**_ok(_APPROVAL, 201), **problem_responses(401, 403, 404, 409, 422)},
 )
 def create_approval(
-    spacecraft_id: int, body: ApprovalIn, session: SessionDep, principal: Operator
+    spacecraft_id: Id, body: ApprovalIn, session: SessionDep, principal: Operator
 ) -> dict[str, Any]:
     ap = svc.approve(session, spacecraft_id, body.estimate_id, principal)
     return svc.view(session, ap)
@@ -97,7 +98,7 @@ def create_approval(
     description="Newest first, uplinked or not. Role: viewer.",
     responses={**_ok([_APPROVAL]), **problem_responses(401, 404)},
 )
-def list_approvals(spacecraft_id: int, session: SessionDep, _: Viewer) -> list[dict[str, Any]]:
+def list_approvals(spacecraft_id: Id, session: SessionDep, _: Viewer) -> list[dict[str, Any]]:
     return [svc.view(session, a) for a in svc.list_for(session, spacecraft_id)]
 
 
@@ -117,10 +118,10 @@ def list_approvals(spacecraft_id: int, session: SessionDep, _: Viewer) -> list[d
     },
 )
 def check_approval(
-    spacecraft_id: int,
+    spacecraft_id: Id,
     session: SessionDep,
     _: Viewer,
-    estimate_id: Annotated[int, Query(description="the estimate")],
+    estimate_id: Annotated[int, id_query("the estimate")],
 ) -> dict[str, Any]:
     reasons = svc.check(session, spacecraft_id, estimate_id)
     return {"estimate_id": estimate_id, "approvable": not reasons, "refusals": reasons}
@@ -132,7 +133,7 @@ def check_approval(
     responses={**_ok(_APPROVAL), **problem_responses(401, 404)},
 )
 def get_approval(
-    spacecraft_id: int, approval_id: int, session: SessionDep, _: Viewer
+    spacecraft_id: Id, approval_id: Id, session: SessionDep, _: Viewer
 ) -> dict[str, Any]:
     return svc.view(session, svc.get(session, spacecraft_id, approval_id))
 
@@ -148,7 +149,7 @@ def get_approval(
     responses={**_ok(_APPROVAL), **problem_responses(401, 403, 404, 409, 422)},
 )
 def record_uplink(
-    spacecraft_id: int, approval_id: int, body: UplinkIn, session: SessionDep, principal: Operator
+    spacecraft_id: Id, approval_id: Id, body: UplinkIn, session: SessionDep, principal: Operator
 ) -> dict[str, Any]:
     t = parse_time(str(body.effective), "effective")
     if t is None:
@@ -187,10 +188,10 @@ def record_uplink(
     },
 )
 def uplink(
-    spacecraft_id: int,
+    spacecraft_id: Id,
     session: SessionDep,
     _: Viewer,
-    approval_id: Annotated[int | None, Query(description="default: the latest")] = None,
+    approval_id: Annotated[int | None, id_query("default: the latest")] = None,
     format: Annotated[Literal["json", "csv"], Query(description="json or csv")] = "json",
 ) -> Any:
     ap = (

@@ -9,6 +9,7 @@ from fastapi import APIRouter, Query, Response
 from app.api.deps import Admin, PageDep, SessionDep
 from app.api.params import parse_time
 from app.api.problems import problem_responses
+from app.ids import id_query
 from app.services import audit as svc
 
 router = APIRouter(prefix="/audit", tags=["audit"])
@@ -48,8 +49,8 @@ def list_audit(
     _: Admin,
     from_: Annotated[str | None, Query(alias="from", description="ISO 8601 or Unix s")] = None,
     to: Annotated[str | None, Query(description="ISO 8601 or Unix seconds")] = None,
-    key_id: Annotated[int | None, Query(description="only this key")] = None,
-    spacecraft_id: Annotated[int | None, Query(description="only this spacecraft")] = None,
+    key_id: Annotated[int | None, id_query("only this key")] = None,
+    spacecraft_id: Annotated[int | None, id_query("only this spacecraft")] = None,
     action: Annotated[str | None, Query(description="only this action")] = None,
 ) -> list[dict[str, Any]]:
     rows, total = svc.query(

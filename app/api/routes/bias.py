@@ -10,6 +10,7 @@ from app.api.deps import SessionDep, Viewer
 from app.api.params import parse_time
 from app.api.problems import problem_responses
 from app.api.schemas import CurrentBias, HistoryRow
+from app.ids import Id
 from app.services import estimates as svc
 
 router = APIRouter(prefix="/spacecraft/{spacecraft_id}/bias", tags=["bias"])
@@ -35,7 +36,7 @@ _HISTORY_CSV = (
     response_model=CurrentBias,
     responses=problem_responses(401, 404),
 )
-def current_bias(spacecraft_id: int, session: SessionDep, _: Viewer) -> CurrentBias:
+def current_bias(spacecraft_id: Id, session: SessionDep, _: Viewer) -> CurrentBias:
     return CurrentBias.model_validate(svc.current_bias(session, spacecraft_id))
 
 
@@ -55,7 +56,7 @@ def current_bias(spacecraft_id: int, session: SessionDep, _: Viewer) -> CurrentB
     },
 )
 def bias_history(
-    spacecraft_id: int,
+    spacecraft_id: Id,
     request: Request,
     session: SessionDep,
     _: Viewer,

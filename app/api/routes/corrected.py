@@ -10,6 +10,7 @@ from fastapi.responses import StreamingResponse
 from app.api.deps import SessionDep, SessionFactoryDep, Viewer
 from app.api.params import parse_time
 from app.api.problems import problem_responses
+from app.ids import Id
 from app.products import http as products
 from app.services import corrected as svc
 from calib_core import unix_to_iso
@@ -66,7 +67,7 @@ _CSV_EXAMPLE = (
     },
 )
 def corrected_samples(
-    spacecraft_id: int,
+    spacecraft_id: Id,
     session: SessionDep,
     factory: SessionFactoryDep,
     _: Viewer,

@@ -25,6 +25,7 @@ from app.api.deps import SessionFactoryDep, Viewer
 from app.api.problems import problem_responses
 from app.errors import InvalidInputError
 from app.event_types import EVENT_TYPES, check_event_types
+from app.ids import MAX_ID
 from app.services import events as svc
 from app.services import webhooks as wh_svc
 
@@ -72,7 +73,7 @@ async def stream_events(
     request: Request,
     factory: SessionFactoryDep,
     principal: Viewer,
-    after: Annotated[int | None, Query(ge=0, description="events after this id")] = None,
+    after: Annotated[int | None, Query(ge=0, le=MAX_ID, description="events after this id")] = None,
     types: Annotated[list[str] | None, Query(description="only these types")] = None,
     last_event_id: Annotated[str | None, Header()] = None,
 ) -> StreamingResponse:

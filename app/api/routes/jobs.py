@@ -17,6 +17,7 @@ from app.api.problems import problem_responses
 from app.api.schemas import JobOut
 from app.db.queue import get_job, list_jobs
 from app.errors import NotFoundError
+from app.ids import Id, id_query
 from app.services import scopes
 
 router = APIRouter(prefix="/jobs", tags=["jobs"])
@@ -36,7 +37,7 @@ router = APIRouter(prefix="/jobs", tags=["jobs"])
     response_model_exclude_unset=True,
     responses=problem_responses(401, 404),
 )
-def get_job_status(job_id: int, session: SessionDep, principal: Viewer) -> JobOut:
+def get_job_status(job_id: Id, session: SessionDep, principal: Viewer) -> JobOut:
     job = get_job(session, job_id)
     if not scopes.visible(principal, job.spacecraft_id):
         raise NotFoundError(f"job {job_id} not found")
@@ -59,7 +60,7 @@ def list_all_jobs(
     page: PageDep,
     response: Response,
     principal: Viewer,
-    spacecraft_id: Annotated[int | None, Query(description="only this spacecraft")] = None,
+    spacecraft_id: Annotated[int | None, id_query("only this spacecraft")] = None,
     status: Annotated[
         Literal["queued", "running", "succeeded", "failed", "dead"] | None,
         Query(description="only this state"),

@@ -6,16 +6,25 @@ import logging
 import time
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Query, Request, Response, status
+from fastapi import APIRouter, Depends, Query, Request, Response, status
 from sqlalchemy.orm import Session, sessionmaker
 from starlette.concurrency import run_in_threadpool
 
 from app import metrics
-from app.api.deps import Operator, PageDep, SessionDep, SessionFactoryDep, SettingsDep, Viewer
+from app.api.deps import (
+    Operator,
+    PageDep,
+    SessionDep,
+    SessionFactoryDep,
+    SettingsDep,
+    Viewer,
+    rate_limited,
+)
 from app.api.params import parse_time
 from app.api.problems import problem_responses
 from app.api.schemas import PassOut
 from app.errors import InvalidInputError, PayloadTooLargeError
+from app.ids import Id
 from app.services import passes as svc
 from app.services import spacecraft as sc_svc
 
@@ -115,7 +124,7 @@ def _sensor_range(session_factory: sessionmaker[Session], spacecraft_id: int) ->
     openapi_extra=_UPLOAD_BODY,
     responses={
         200: {"description": "identical content already stored", "model": PassOut},
-        **problem_responses(401, 403, 404, 409, 413, 415),
+        **problem_responses(401, 403, 404, 409, 413, 415, 429),
         422: {
             "description": "invalid pass",
             "content": {"application/problem+json": {"example": _INVALID_PASS_EXAMPLE}},
@@ -123,12 +132,13 @@ def _sensor_range(session_factory: sessionmaker[Session], spacecraft_id: int) ->
     },
 )
 async def upload_pass(
-    spacecraft_id: int,
+    spacecraft_id: Id,
     request: Request,
     response: Response,
     session_factory: SessionFactoryDep,
     settings: SettingsDep,
     _: Operator,
+    __: Annotated[None, Depends(rate_limited("upload"))],
 ) -> PassOut:
     t0 = time.perf_counter()
     sensor_range_nT = await run_in_threadpool(_sensor_range, session_factory, spacecraft_id)
@@ -183,7 +193,7 @@ async def upload_pass(
     responses=problem_responses(401, 404, 422),
 )
 def list_passes(
-    spacecraft_id: int,
+    spacecraft_id: Id,
     session: SessionDep,
     page: PageDep,
     response: Response,
@@ -216,7 +226,7 @@ def list_passes(
     description="Role: viewer.",
     responses=problem_responses(401, 404),
 )
-def get_pass(spacecraft_id: int, pass_id: int, session: SessionDep, _: Viewer) -> PassOut:
+def get_pass(spacecraft_id: Id, pass_id: Id, session: SessionDep, _: Viewer) -> PassOut:
     return PassOut.of(svc.get_pass(session, spacecraft_id, pass_id))
 
 
@@ -238,8 +248,8 @@ def get_pass(spacecraft_id: int, pass_id: int, session: SessionDep, _: Viewer) -
     },
 )
 def pass_samples(
-    spacecraft_id: int,
-    pass_id: int,
+    spacecraft_id: Id,
+    pass_id: Id,
     session: SessionDep,
     _: Viewer,
     format: Annotated[Literal["csv", "json"], Query(description="csv or json")] = "csv",

@@ -18,6 +18,7 @@ from app.api.schemas import (
     TleOut,
 )
 from app.errors import InvalidInputError
+from app.ids import Id
 from app.services import orbits, scopes
 from app.services import spacecraft as svc
 from calib_core import Tle
@@ -126,7 +127,7 @@ def list_spacecraft(
     description="With its configuration and the TLE of newest epoch. Role: viewer.",
     responses=problem_responses(401, 404),
 )
-def get_spacecraft(spacecraft_id: int, session: SessionDep, _: Viewer) -> SpacecraftOut:
+def get_spacecraft(spacecraft_id: Id, session: SessionDep, _: Viewer) -> SpacecraftOut:
     return SpacecraftOut.of(svc.view(session, spacecraft_id))
 
 
@@ -167,7 +168,7 @@ _PATCH_BODY: Any = Body(
     },
 )
 def patch_spacecraft(
-    spacecraft_id: int, session: SessionDep, _: Admin, body: SpacecraftPatch = _PATCH_BODY
+    spacecraft_id: Id, session: SessionDep, _: Admin, body: SpacecraftPatch = _PATCH_BODY
 ) -> SpacecraftOut:
     changes = body.model_dump(exclude_unset=True)
     return SpacecraftOut.of(svc.patch(session, spacecraft_id, changes))
@@ -195,7 +196,7 @@ def patch_spacecraft(
     openapi_extra=_orbit_body_doc(TleIn),
 )
 def add_tle(
-    spacecraft_id: int,
+    spacecraft_id: Id,
     session: SessionDep,
     response: Response,
     _: Operator,
@@ -235,7 +236,7 @@ def add_tle(
     responses=problem_responses(401, 404, 422),
 )
 def list_tles(
-    spacecraft_id: int, session: SessionDep, page: PageDep, response: Response, _: Viewer
+    spacecraft_id: Id, session: SessionDep, page: PageDep, response: Response, _: Viewer
 ) -> list[TleOut]:
     recs, total = svc.list_tle_records(session, spacecraft_id, limit=page.limit, offset=page.offset)
     response.headers["X-Total-Count"] = str(total)

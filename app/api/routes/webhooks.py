@@ -12,6 +12,7 @@ from app.api.deps import Admin, PageDep, SessionDep
 from app.api.problems import problem_responses
 from app.db.oploop_models import Webhook, WebhookDelivery
 from app.event_types import EVENT_TYPES
+from app.ids import Id
 from app.services import webhooks as svc
 from calib_core import unix_to_iso
 
@@ -115,7 +116,7 @@ def list_webhooks(session: SessionDep, _: Admin) -> list[dict[str, Any]]:
     description="No further deliveries; the record and its delivery log stay. Role: admin.",
     responses={**_ok({**_HOOK, "active": False}), **problem_responses(401, 403, 404)},
 )
-def deactivate_webhook(webhook_id: int, session: SessionDep, _: Admin) -> dict[str, Any]:
+def deactivate_webhook(webhook_id: Id, session: SessionDep, _: Admin) -> dict[str, Any]:
     return _view(svc.deactivate(session, webhook_id))
 
 
@@ -126,7 +127,7 @@ def deactivate_webhook(webhook_id: int, session: SessionDep, _: Admin) -> dict[s
     responses={**_ok([_DELIVERY]), **problem_responses(401, 403, 404)},
 )
 def list_deliveries(
-    webhook_id: int, session: SessionDep, page: PageDep, _: Admin
+    webhook_id: Id, session: SessionDep, page: PageDep, _: Admin
 ) -> list[dict[str, Any]]:
     rows = svc.deliveries(session, webhook_id, limit=page.limit, offset=page.offset)
     return [_delivery(d) for d in rows]
