@@ -52,9 +52,7 @@ def test_pooled_client_survives_error_answers(served: str) -> None:
             )
             assert r.status_code == 401 and r.headers["connection"] == "close"
             # an error after the whole (small) body was read keeps the connection
-            r = c.post(
-                "/api/v1/spacecraft", content=b"{bad", headers={"Content-Type": "application/json"}
-            )
+            r = c.post("/api/v1/keys", content=b"{bad", headers={"Content-Type": "application/json"})
             assert r.status_code == 401 and r.headers.get("connection") != "close"
             assert c.get("/api/v1/spacecraft").status_code == 401
             assert c.request("PUT", "/api/v1/spacecraft").status_code == 405
