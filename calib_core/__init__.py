@@ -24,7 +24,14 @@ from .context import EstimationInputError
 from .ephemeris import make_tle, propagate, raan_for_ltan_deg, sun_synchronous_inclination_deg
 from .estimate import Comparison, applicable_methods, estimate, estimate_all
 from .igrf import dipole_axis_ecef, igrf_ecef, igrf_spherical, igrf_teme
-from .omm import OmmElements, OmmError, parse_omm_records, parse_omm_text, parse_orbit_text
+from .omm import (
+    OmmElements,
+    OmmError,
+    parse_omm,
+    parse_omm_records,
+    parse_omm_text,
+    parse_orbit_text,
+)
 from .result import BiasPolynomial, EstimateResult, ModeBias
 from .simulate import (
     ScheduleBlock,
@@ -43,7 +50,7 @@ from .telemetry import (
     Telemetry,
 )
 from .timeutil import iso_to_unix, unix_to_iso, unix_to_iso_array
-from .tle import Tle, TleError, parse_omm, parse_tle, parse_tle_text
+from .tle import Tle, TleError, parse_tle, parse_tle_text
 
 __all__ = [
     "ALL_COLUMNS",

@@ -221,6 +221,15 @@ def parse_omm_records(records: Mapping[str, Any] | list[Any]) -> list[OmmElement
     return out
 
 
+def parse_omm(record: Mapping[str, Any] | str) -> OmmElements:
+    """Exactly one OMM record: a decoded JSON object (or a one-element list), or a document
+    in any encoding (:func:`parse_omm_text`)."""
+    out = parse_omm_text(record) if isinstance(record, str) else parse_omm_records(dict(record))
+    if len(out) != 1:
+        raise OmmError(f"OMM: give exactly one record, not {len(out)}", None)
+    return out[0]
+
+
 def parse_omm_json(text: str) -> list[OmmElements]:
     try:
         data = json.loads(text)

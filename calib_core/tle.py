@@ -1,13 +1,10 @@
-"""Two-line element sets and OMM records, parsed and checked with ``sgp4``."""
+"""Two-line element sets, parsed and checked with ``sgp4`` (OMM records: :mod:`calib_core.omm`)."""
 
 from __future__ import annotations
 
-import json
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
-from sgp4 import exporter, omm
 from sgp4.api import WGS72, Satrec
 
 from .constants import SECONDS_PER_DAY, TWO_PI
@@ -124,24 +121,6 @@ def parse_tle_text(text: str) -> list[Tle]:
     if not out:
         raise TleError("TLE file holds no element set")
     return out
-
-
-def parse_omm(record: Mapping[str, Any] | str) -> Tle:
-    """Parse one CCSDS OMM record (JSON object as published by CelesTrak/Space-Track)."""
-    fields = json.loads(record) if isinstance(record, str) else dict(record)
-    if isinstance(fields, list):
-        if len(fields) != 1:
-            raise TleError("OMM: give exactly one record")
-        fields = fields[0]
-    sat = Satrec()
-    try:
-        omm.initialize(sat, {k: str(v) for k, v in fields.items()})
-    except (KeyError, ValueError) as exc:
-        raise TleError(f"OMM record could not be parsed: {exc}") from exc
-    if sat.error != 0:
-        raise TleError(f"OMM elements rejected by SGP4 (error code {sat.error})")
-    l1, l2 = exporter.export_tle(sat)
-    return Tle(line1=l1, line2=l2, satrec=sat, name=fields.get("OBJECT_NAME"))
 
 
 def select_nearest(tles: Sequence[Tle], t_unix: float) -> Tle:

@@ -16,6 +16,32 @@ from app import metrics
 
 _log = logging.getLogger("magbias.access")
 _VALID_ID = re.compile(r"^[A-Za-z0-9._:\-]{1,128}$")
+#: an API key in a path (``/hapi/key/{api_key}/...``, for HAPI clients that cannot send headers)
+_KEY_IN_PATH = re.compile(r"(/hapi/key/)[^/?#\s\"]+")
+
+
+def redact(text: str) -> str:
+    """``text`` with any API key in a HAPI path replaced by ``***``."""
+    return _KEY_IN_PATH.sub(r"\1***", text)
+
+
+class RedactKeyFilter(logging.Filter):
+    """Redacts API keys in paths from a record's message and arguments (uvicorn's access log
+    passes the path as an argument)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if isinstance(record.msg, str):
+            record.msg = redact(record.msg)
+        if isinstance(record.args, tuple):
+            record.args = tuple(redact(a) if isinstance(a, str) else a for a in record.args)
+        return True
+
+
+def install_redaction(logger_name: str = "uvicorn.access") -> None:
+    """Add :class:`RedactKeyFilter` to ``logger_name`` once."""
+    lg = logging.getLogger(logger_name)
+    if not any(isinstance(f, RedactKeyFilter) for f in lg.filters):
+        lg.addFilter(RedactKeyFilter())
 
 
 def route_template(scope: Scope) -> str:
@@ -39,6 +65,7 @@ def route_template(scope: Scope) -> str:
 class RequestContextMiddleware:
     def __init__(self, app: ASGIApp) -> None:
         self.app = app
+        install_redaction()
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -77,7 +104,7 @@ class RequestContextMiddleware:
                 extra={
                     "method": method,
                     "route": template,
-                    "path": scope.get("path", ""),
+                    "path": redact(str(scope.get("path", ""))),
                     "status": status[0],
                     "duration_ms": round(duration * 1000.0, 3),
                     "request_id": rid,

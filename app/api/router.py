@@ -16,6 +16,7 @@ from app.api.routes import (
     corrected,
     estimations,
     events,
+    hapi,
     health,
     jobs,
     keys,
@@ -53,3 +54,4 @@ for _module in (
 
 root_router = APIRouter()
 root_router.include_router(health.router, include_in_schema=False)
+root_router.include_router(hapi.router)

@@ -161,6 +161,16 @@ class CorrectionPlan:
         out: FloatArray = b_nT - delta
         return out
 
+    def applied_mask(self, t: FloatArray, mode: NDArray[np.str_]) -> BoolArray:
+        """(N, 3): True where some estimate corrects the axis of the sample (rules 1-2)."""
+        out = np.zeros((t.shape[0], 3), dtype=bool)
+        groups = [None] if not self.mode_dependent else [str(m) for m in np.unique(mode)]
+        for g in groups:
+            sel = slice(None) if g is None else (mode == g)
+            for axis in range(3):
+                out[sel, axis] = self.table(g, axis).lookup(t[sel])[0] >= 0
+        return out
+
     def _delta(
         self,
         t: FloatArray,
