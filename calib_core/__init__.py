@@ -20,7 +20,7 @@ from .config import (
     mount_matrix,
 )
 from .constants import SECONDS_PER_DAY
-from .context import EstimationInputError
+from .context import EstimationInputError, reference_field_mag_nT
 from .ephemeris import make_tle, propagate, raan_for_ltan_deg, sun_synchronous_inclination_deg
 from .estimate import Comparison, applicable_methods, estimate, estimate_all
 from .igrf import dipole_axis_ecef, igrf_ecef, igrf_spherical, igrf_teme
@@ -100,6 +100,7 @@ __all__ = [
     "parse_tle_text",
     "propagate",
     "raan_for_ltan_deg",
+    "reference_field_mag_nT",
     "schedule_for",
     "simulate",
     "sun_synchronous_inclination_deg",

@@ -293,3 +293,28 @@ def _igrf_interpolated(t: FloatArray, r_km: FloatArray) -> FloatArray:
         spline = CubicSpline(t[sel], b_grid[gpos], axis=0)
         out[a:b] = spline(t[a:b])
     return out
+
+
+def reference_field_mag_nT(
+    tm: Telemetry, tles: Sequence[Tle], mount: NDArray[np.float64]
+) -> FloatArray:
+    """IGRF-14 (N, 3) in the magnetometer frame at each sample, from the measured attitude
+    (quaternions) and the pass's own ephemeris, else SGP4 from the TLEs; NaN where SGP4
+    fails. ``mount``: v_body = mount @ v_mag. The field is evaluated as in :class:`Context`
+    (<= 10 s grid and cubic splines)."""
+    if tm.quat_wxyz is None:
+        raise EstimationInputError("the reference field in the magnetometer frame needs qw..qz")
+    if tm.r_km is not None and tm.v_km_s is not None:
+        r, ok = tm.r_km, np.isfinite(tm.r_km).all(axis=1)
+    elif tles:
+        r, _v, ok = propagate(tles, tm.time_unix)
+    else:
+        raise EstimationInputError("no ephemeris: give the spacecraft a TLE or x..vz columns")
+    out = np.full((len(tm), 3), np.nan)
+    idx = np.flatnonzero(ok & np.isfinite(tm.quat_wxyz).all(axis=1))
+    if idx.size == 0:
+        return out
+    eci = _igrf_interpolated(tm.time_unix[idx], r[idx])
+    eci_to_body = np.transpose(quat_to_rows_body_to_eci(tm.quat_wxyz[idx]), (0, 2, 1))
+    out[idx] = matvec(eci_to_body, eci) @ np.asarray(mount, dtype=np.float64)
+    return out

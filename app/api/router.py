@@ -21,6 +21,7 @@ from app.api.routes import (
     jobs,
     keys,
     passes,
+    series,
     spacecraft,
     webhooks,
 )
@@ -45,6 +46,7 @@ for _module in (
     jobs,
     bias,
     corrected,
+    series,
     approvals,
     audit,
     webhooks,

@@ -399,12 +399,9 @@ def _chunks(
         yield t, corr
 
 
-def iter_chunks(
-    factory: sessionmaker[Session], plan: CorrectionPlan, chunk_samples: int = CHUNK_SAMPLES
-) -> Iterator[tuple[FloatArray, FloatArray, FloatArray, NDArray[np.str_]]]:
-    """(time, raw, corrected, mode) chunk by chunk, pass by pass. The next pass is read and
-    decoded in a helper thread while this one is corrected and formatted: at most two passes
-    in memory."""
+def iter_pass_slices(factory: sessionmaker[Session], plan: CorrectionPlan) -> Iterator[Telemetry]:
+    """The samples of each pass of the plan within [from, to], pass by pass. The next pass is
+    read and decoded in a helper thread while this one is used: at most two in memory."""
     if not plan.passes:
         return
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="corrected-read") as pool:
@@ -413,16 +410,23 @@ def iter_chunks(
             tm = ahead.result()
             if k + 1 < len(plan.passes):
                 ahead = pool.submit(_load, factory, plan.spacecraft_id, plan.passes[k + 1][0])
-            keep = (tm.time_unix >= plan.from_unix) & (tm.time_unix <= plan.to_unix)
-            idx = np.flatnonzero(keep)
-            if idx.size == 0:
-                continue
-            a, z = int(idx[0]), int(idx[-1]) + 1  # increasing times: the kept part is a slice
-            for lo in range(a, z, chunk_samples):
-                hi = min(lo + chunk_samples, z)
-                t, raw, mode = tm.time_unix[lo:hi], tm.b_nT[lo:hi], tm.mode[lo:hi]
-                yield t, raw, plan.correct(t, raw, mode), mode
+            # increasing times: the kept part is a slice
+            a = int(np.searchsorted(tm.time_unix, plan.from_unix, side="left"))
+            z = int(np.searchsorted(tm.time_unix, plan.to_unix, side="right"))
+            if z > a:
+                yield tm if (a, z) == (0, len(tm)) else tm.select(slice(a, z))
             del tm
+
+
+def iter_chunks(
+    factory: sessionmaker[Session], plan: CorrectionPlan, chunk_samples: int = CHUNK_SAMPLES
+) -> Iterator[tuple[FloatArray, FloatArray, FloatArray, NDArray[np.str_]]]:
+    """(time, raw, corrected, mode) chunk by chunk, pass by pass (:func:`iter_pass_slices`)."""
+    for tm in iter_pass_slices(factory, plan):
+        for lo in range(0, len(tm), chunk_samples):
+            hi = min(lo + chunk_samples, len(tm))
+            t, raw, mode = tm.time_unix[lo:hi], tm.b_nT[lo:hi], tm.mode[lo:hi]
+            yield t, raw, plan.correct(t, raw, mode), mode
 
 
 def iter_corrected_csv(factory: sessionmaker[Session], plan: CorrectionPlan) -> Iterator[bytes]:

@@ -1,0 +1,183 @@
+"""Decimated series (``GET /spacecraft/{id}/series``): per time bucket the sample count and,
+per magnetometer axis, min, max, mean and rms of the raw field, the corrected field, or the
+residual corrected - IGRF-14 (magnetometer frame, nT).
+
+[from, to] is cut into ``buckets`` equal buckets (the last one closed). The decoded columns of
+each pass are reduced with ``np.add/minimum/maximum.reduceat`` over the runs of samples of
+each bucket (the times are increasing); no sample becomes a Python object. A bucket without
+samples is a gap: count 0 and null statistics. The residual needs the measured attitude
+(qw..qz) in every pass of the range and an ephemeris (x..vz columns or a TLE).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session, sessionmaker
+
+from app.db.models import Pass
+from app.errors import InvalidInputError
+from calib_core import EstimationInputError, reference_field_mag_nT, unix_to_iso
+
+from . import corrected as corr_svc
+from . import spacecraft as sc_svc
+
+Quantity = Literal["raw", "corrected", "residual"]
+QUANTITIES = ("raw", "corrected", "residual")
+MAX_BUCKETS = 10_000
+FloatArray = NDArray[np.float64]
+
+
+@dataclass
+class Accumulator:
+    """Running per-bucket count, sum, sum of squares, min and max (N, 3)."""
+
+    edges: FloatArray  # (N + 1,)
+    count: NDArray[np.int64]
+    total: FloatArray
+    squares: FloatArray
+    low: FloatArray
+    high: FloatArray
+
+    @classmethod
+    def over(cls, start: float, end: float, n: int) -> Accumulator:
+        return cls(
+            np.linspace(start, end, n + 1),
+            np.zeros(n, dtype=np.int64),
+            np.zeros((n, 3)),
+            np.zeros((n, 3)),
+            np.full((n, 3), np.inf),
+            np.full((n, 3), -np.inf),
+        )
+
+    def add(self, t: FloatArray, v: FloatArray) -> None:
+        """Samples with increasing times ``t`` (inside [start, end]) and values (n, 3); rows
+        with a non-finite value are left out."""
+        keep = np.isfinite(v).all(axis=1)
+        if not keep.all():
+            t, v = t[keep], v[keep]
+        if t.shape[0] == 0:
+            return
+        n = self.count.shape[0]
+        k = np.clip(np.searchsorted(self.edges, t, side="right") - 1, 0, n - 1)
+        first = np.flatnonzero(np.concatenate([[True], k[1:] != k[:-1]]))
+        b = k[first]  # the buckets met, each once (increasing)
+        self.count[b] += np.diff(np.append(first, t.shape[0]))
+        self.total[b] += np.add.reduceat(v, first, axis=0)
+        self.squares[b] += np.add.reduceat(v * v, first, axis=0)
+        self.low[b] = np.minimum(self.low[b], np.minimum.reduceat(v, first, axis=0))
+        self.high[b] = np.maximum(self.high[b], np.maximum.reduceat(v, first, axis=0))
+
+    def rows(self) -> list[dict[str, Any]]:
+        """One dict per bucket; statistics null where count is 0."""
+        c = self.count
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = self.total / c[:, None]
+            rms = np.sqrt(self.squares / c[:, None])
+        stats = {"min": self.low, "max": self.high, "mean": mean, "rms": rms}
+        lists = {k: np.where(c[:, None] > 0, v, np.nan).tolist() for k, v in stats.items()}
+        starts = [unix_to_iso(x) for x in self.edges[:-1]]
+        ends = [unix_to_iso(x) for x in self.edges[1:]]
+        out = []
+        for i, n in enumerate(c.tolist()):
+            row: dict[str, Any] = {"start": starts[i], "end": ends[i], "count": n}
+            for j, axis in enumerate("xyz"):
+                row[axis] = {k: (lists[k][i][j] if n else None) for k in stats}
+            out.append(row)
+        return out
+
+
+def _bad(field: str, message: str) -> InvalidInputError:
+    return InvalidInputError(
+        f"query parameter '{field}': {message}",
+        errors=[{"field": f"query.{field}", "message": message}],
+    )
+
+
+def _range(
+    session: Session, spacecraft_id: int, from_unix: float | None, to_unix: float | None
+) -> tuple[float, float]:
+    """[from, to], defaulting to the span of the stored passes."""
+    if from_unix is None or to_unix is None:
+        first, last = session.execute(
+            select(func.min(Pass.start_unix), func.max(Pass.end_unix)).where(
+                Pass.spacecraft_id == spacecraft_id
+            )
+        ).one()
+        if first is None:
+            raise _bad("from", "the spacecraft has no passes: give 'from' and 'to'")
+        from_unix = float(first) if from_unix is None else from_unix
+        to_unix = float(last) if to_unix is None else to_unix
+    if not to_unix > from_unix:
+        raise _bad("to", "must be after 'from'")
+    return float(from_unix), float(to_unix)
+
+
+def _check_residual(session: Session, plan: corr_svc.CorrectionPlan) -> None:
+    ids = [pid for pid, _, _ in plan.passes]
+    if not ids:
+        return
+    cols = dict(session.execute(select(Pass.id, Pass.columns).where(Pass.id.in_(ids))).all())
+    lacking = [pid for pid in ids if "quaternion" not in (cols.get(pid) or [])]
+    if lacking:
+        raise _bad(
+            "quantity",
+            f"residual needs the attitude quaternions qw..qz in every pass; passes {lacking} "
+            "have none",
+        )
+    no_eph = [pid for pid in ids if "ephemeris" not in (cols.get(pid) or [])]
+    if no_eph and not sc_svc.tles(session, plan.spacecraft_id):
+        raise _bad(
+            "quantity",
+            f"residual needs an ephemeris: passes {no_eph} have no x..vz and the spacecraft "
+            "has no TLE",
+        )
+
+
+def series(
+    session: Session,
+    factory: sessionmaker[Session],
+    spacecraft_id: int,
+    quantity: str,
+    from_unix: float | None,
+    to_unix: float | None,
+    buckets: int,
+) -> dict[str, Any]:
+    if quantity not in QUANTITIES:
+        raise _bad("quantity", f"one of {list(QUANTITIES)}")
+    if not 1 <= buckets <= MAX_BUCKETS:
+        raise _bad("buckets", f"between 1 and {MAX_BUCKETS}")
+    sc = sc_svc.get(session, spacecraft_id)
+    lo, hi = _range(session, spacecraft_id, from_unix, to_unix)
+    plan = corr_svc.plan_correction(session, spacecraft_id, lo, hi)
+    tles: list[Any] = []
+    mount = np.asarray(sc.config.get("mount", np.eye(3)), dtype=np.float64)
+    if quantity == "residual":
+        _check_residual(session, plan)
+        tles = sc_svc.tles(session, spacecraft_id)
+    session.close()
+    acc = Accumulator.over(lo, hi, buckets)
+    for tm in corr_svc.iter_pass_slices(factory, plan):
+        t = tm.time_unix
+        v = tm.b_nT if quantity == "raw" else plan.correct(t, tm.b_nT, tm.mode)
+        if quantity == "residual":
+            try:
+                v = v - reference_field_mag_nT(tm, tles, mount)
+            except EstimationInputError as exc:
+                raise _bad("quantity", str(exc)) from None
+        acc.add(t, v)
+    return {
+        "spacecraft_id": spacecraft_id,
+        "quantity": quantity,
+        "from": unix_to_iso(lo),
+        "to": unix_to_iso(hi),
+        "bucket_s": (hi - lo) / buckets,
+        "frame": "magnetometer",
+        "unit": "nT",
+        "estimate_ids": plan.applied_ids if quantity != "raw" else [],
+        "buckets": acc.rows(),
+    }
