@@ -296,3 +296,37 @@ def test_stylesheet_is_served_locally(client: TestClient) -> None:
     login_page = client.get("/ui/login").text
     refs = re.findall(r'(?:href|src)="([^"]+)"', login_page)
     assert refs and all(u.startswith(("/", "data:")) for u in refs)
+
+
+def test_spacecraft_page_residual_plot_with_gaps(
+    client: TestClient, operator: dict[str, str], keys: dict[str, str], sc_id: int
+) -> None:
+    html = (login(client, keys["viewer"]), client.get(f"/ui/spacecraft/{sc_id}").text)[1]
+    assert "No residual plot" in html  # no passes yet
+    # two days with passes that carry quaternions and positions, a day without between them
+    for day, seed in ((0, 1), (2, 2)):
+        body = pass_csv(
+            n=360,
+            start_unix=T0_UNIX + day * DAY,
+            step_s=10.0,
+            seed=seed,
+            quaternions=True,
+            ephemeris=True,
+        )
+        r = client.post(
+            f"/api/v1/spacecraft/{sc_id}/passes",
+            content=body,
+            headers={**operator, "Content-Type": "text/csv"},
+        )
+        assert r.status_code == 201, r.text
+    html = client.get(f"/ui/spacecraft/{sc_id}?days=7").text
+    assert len(elements(html, "svg", **{"class": "residual"})) == 1
+    for axis in "xyz":
+        means = [
+            p
+            for p in elements(html, "path")
+            if p.get("data-axis") == axis and p.get("class") == "mean"
+        ]
+        assert len(means) == 2, axis  # one line per pass: the empty day is not bridged
+    days = [r["data-day"] for r in elements(html, "rect") if r.get("class") == "rms"]
+    assert days == ["2026-03-20", "2026-03-22"]

@@ -15,19 +15,20 @@ from typing import Any, cast
 
 import numpy as np
 from sqlalchemy import func, select
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, sessionmaker
 
 from app.db.jobs_models import Estimate, Job
 from app.db.models import Pass, Spacecraft, TleRecord
 from app.db.queue import API_STATUS, list_jobs
 from app.db.types import utcnow
-from app.errors import NotFoundError
+from app.errors import InvalidInputError, NotFoundError
 from app.services import estimates as est_svc
 from app.services import passes as pass_svc
+from app.services import series as series_svc
 from app.services import spacecraft as sc_svc
 from calib_core import SECONDS_PER_DAY, iso_to_unix, unix_to_iso
 
-from . import plots
+from . import plots, residual_plot
 
 #: window lengths offered on the spacecraft page (days)
 WINDOW_DAYS = (7, 30, 90, 365)
@@ -273,6 +274,8 @@ class SpacecraftPage:
     history_counts: dict[str, int]
     timeline_svg: str
     timeline_source: str
+    residual_svg: str
+    residual_note: str
     passes: list[dict[str, Any]]
     passes_total: int
     jobs: list[JobRow]
@@ -325,6 +328,33 @@ def _timeline(
     return segs, spans, "passes"
 
 
+#: buckets of the residual plot
+RESIDUAL_BUCKETS = 600
+
+
+def _residual(
+    session: Session, spacecraft_id: int, t0: float, t1: float, t_range: tuple[float, float]
+) -> tuple[str, str]:
+    """The residual-to-IGRF plot over [t0, t1] (``GET /series``, 600 buckets, and one bucket
+    per UTC day for the RMS misfit), or why there is none."""
+    factory = sessionmaker(bind=session.get_bind(), expire_on_commit=False)
+    d0 = math.floor(t0 / SECONDS_PER_DAY) * SECONDS_PER_DAY
+    d1 = math.ceil(t1 / SECONDS_PER_DAY) * SECONDS_PER_DAY
+    try:
+        with factory() as s:
+            fine = series_svc.series(
+                s, factory, spacecraft_id, "residual", t0, t1, RESIDUAL_BUCKETS
+            )
+        with factory() as s:
+            days = max(1, round((d1 - d0) / SECONDS_PER_DAY))
+            daily = series_svc.series(s, factory, spacecraft_id, "residual", d0, d1, days)
+    except InvalidInputError as exc:
+        return "", exc.detail
+    if not any(b["count"] for b in fine["buckets"]):
+        return "", "no samples in this window"
+    return residual_plot.residual_svg(fine["buckets"], daily["buckets"], t_range), ""
+
+
 def spacecraft_page(
     session: Session,
     spacecraft_id: int,
@@ -373,6 +403,7 @@ def spacecraft_page(
         session, spacecraft_id, t0, t1, float(og.get("max_gap_s", 120.0))
     )
     timeline_svg = plots.mode_timeline_svg(segs, spans, t_range=t_range)
+    residual_svg, residual_note = _residual(session, spacecraft_id, t0, t1, t_range)
     recs, n_passes = pass_svc.list_passes(
         session,
         spacecraft_id,
@@ -410,6 +441,8 @@ def spacecraft_page(
         history_counts=counts,
         timeline_svg=timeline_svg,
         timeline_source=source,
+        residual_svg=residual_svg,
+        residual_note=residual_note,
         passes=passes,
         passes_total=n_passes,
         jobs=rows,
