@@ -20,11 +20,18 @@ from .config import (
     mount_matrix,
 )
 from .constants import SECONDS_PER_DAY
-from .context import EstimationInputError
+from .context import EstimationInputError, reference_field_mag_nT
 from .ephemeris import make_tle, propagate, raan_for_ltan_deg, sun_synchronous_inclination_deg
 from .estimate import Comparison, applicable_methods, estimate, estimate_all
 from .igrf import dipole_axis_ecef, igrf_ecef, igrf_spherical, igrf_teme
-from .omm import OmmElements, OmmError, parse_omm_records, parse_omm_text, parse_orbit_text
+from .omm import (
+    OmmElements,
+    OmmError,
+    parse_omm,
+    parse_omm_records,
+    parse_omm_text,
+    parse_orbit_text,
+)
 from .result import BiasPolynomial, EstimateResult, ModeBias
 from .simulate import (
     ScheduleBlock,
@@ -50,7 +57,7 @@ from .timeutil import (
     unix_to_iso,
     unix_to_iso_array,
 )
-from .tle import Tle, TleError, parse_omm, parse_tle, parse_tle_text
+from .tle import Tle, TleError, parse_tle, parse_tle_text
 
 __all__ = [
     "ALL_COLUMNS",
@@ -103,6 +110,7 @@ __all__ = [
     "parse_tle_text",
     "propagate",
     "raan_for_ltan_deg",
+    "reference_field_mag_nT",
     "schedule_for",
     "simulate",
     "sun_synchronous_inclination_deg",

@@ -179,7 +179,6 @@ def test_bad_mode_labels_are_422_naming_row_and_column(
 
 def test_service_rule_names_the_first_bad_row() -> None:
     from app.errors import PassInvalidError
-
     from app.services.passes import check_mode_labels
 
     tm = make_telemetry(n=10)

@@ -15,8 +15,8 @@ from limits import RateLimitItem, parse_many
 from limits.storage import MemoryStorage
 from limits.strategies import MovingWindowRateLimiter
 
-from app.services.auth import Principal
 from app.errors import RateLimitedError
+from app.services.auth import Principal
 from app.settings import Settings
 
 #: rate-limited kinds of call -> the setting that limits them

@@ -16,10 +16,12 @@ from app.api.routes import (
     corrected,
     estimations,
     events,
+    hapi,
     health,
     jobs,
     keys,
     passes,
+    series,
     spacecraft,
     webhooks,
 )
@@ -44,6 +46,7 @@ for _module in (
     jobs,
     bias,
     corrected,
+    series,
     approvals,
     audit,
     webhooks,
@@ -53,3 +56,4 @@ for _module in (
 
 root_router = APIRouter()
 root_router.include_router(health.router, include_in_schema=False)
+root_router.include_router(hapi.router)
