@@ -44,6 +44,7 @@ def _add_service_commands(sub: Any) -> None:
     sc.add_argument("--once", action="store_true", help="enqueue due slots once, then exit")
 
     sub.add_parser("migrate", help="apply database migrations to MAGBIAS_DATABASE_URL")
+    sub.add_parser("rebuild-current", help="recompute the stored current bias of every spacecraft")
 
     ak = sub.add_parser("apikey", help="manage API keys")
     aks = ak.add_subparsers(dest="apikey_command", required=True, metavar="ACTION")
@@ -137,6 +138,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         upgrade_head()
         print("database is at the latest migration")
         return 0
+    if cmd == "rebuild-current":
+        from app.services.current import rebuild_current_cli
+
+        return rebuild_current_cli(say=say)
     if cmd == "apikey":
         from app.services.auth import create_api_key_cli
 

@@ -4,6 +4,7 @@ Importing the package registers every table on ``Base.metadata``; the models are
 """
 
 from app.db.base import Base
+from app.db.current_models import CURRENT_SLOTS, CurrentBiasSlot
 from app.db.jobs_models import JOB_STATES, Estimate, Job
 from app.db.models import ApiKey, Pass, PassData, Spacecraft, TleRecord
 from app.db.oploop_models import (
@@ -17,11 +18,13 @@ from app.db.oploop_models import (
 from app.db.types import UtcDateTime, utcnow
 
 __all__ = [
+    "CURRENT_SLOTS",
     "JOB_STATES",
     "ApiKey",
     "AuditEntry",
     "Base",
     "BiasApproval",
+    "CurrentBiasSlot",
     "Estimate",
     "Event",
     "Job",

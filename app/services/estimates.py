@@ -26,7 +26,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from sqlalchemy import Select, func, select
+from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from app.db import queue
@@ -37,7 +37,8 @@ from app.db.types import utcnow
 from app.errors import InvalidInputError, NotFoundError
 from calib_core import SECONDS_PER_DAY, EstimateResult, unix_to_iso
 
-from . import events
+from . import current, events
+from . import history_json as history_text
 from . import spacecraft as sc_svc
 
 AXES = ("x", "y", "z")
@@ -247,6 +248,7 @@ def store_estimates(
         session.add(row)
         session.flush()
         rows.append(row)
+    current.advance(session, spacecraft_id, rows)
     events.estimates_stored(session, spacecraft_id, rows)
     return rows
 
@@ -255,8 +257,8 @@ def store_estimates(
 # reading
 
 
-def estimate_summary(e: Estimate) -> dict[str, Any]:
-    """One history row."""
+def estimate_summary(e: Any) -> dict[str, Any]:
+    """One history row (from an Estimate or a row of the history columns)."""
     return {
         "id": e.id,
         "job_id": e.job_id,
@@ -275,56 +277,80 @@ def estimate_summary(e: Estimate) -> dict[str, Any]:
     }
 
 
-def _accepted_latest_first(spacecraft_id: int) -> Select[Any]:
-    return (
-        select(Estimate)
-        .where(Estimate.spacecraft_id == spacecraft_id, Estimate.accepted.is_(True))
-        .order_by(Estimate.epoch_unix.desc(), Estimate.id.desc())
-    )
+def current_bias_versioned(
+    session: Session, spacecraft_id: int
+) -> tuple[dict[str, Any], tuple[object, ...]]:
+    """(the current-bias document, a version that changes with it); one query over the
+    ``current_bias`` slots (app.services.current) however long the history."""
+    found = current.read_one(session, spacecraft_id)
+    if found is None:
+        sc_svc.get(session, spacecraft_id)
+        raise NotFoundError(f"spacecraft {spacecraft_id} has no accepted estimate yet")
+    return found
 
 
 def current_bias(session: Session, spacecraft_id: int) -> dict[str, Any]:
     """The latest accepted estimate's result fields, with ``bias_nT``, ``sigma_nT`` and
     ``valid_axes`` composed per axis (module docstring) and ``axis_sources``."""
-    sc_svc.get(session, spacecraft_id)
-    rows = session.execute(_accepted_latest_first(spacecraft_id).execution_options(yield_per=200))
-    latest: Estimate | None = None
-    source: list[Estimate | None] = [None, None, None]
-    for e in rows.scalars():
-        if latest is None:
-            latest = e
-        for i in range(3):
-            if source[i] is None and e.valid_axes[i]:
-                source[i] = e
-        if all(s is not None for s in source):
-            break
-    rows.close()
-    if latest is None:
-        raise NotFoundError(f"spacecraft {spacecraft_id} has no accepted estimate yet")
-    out = dict(latest.result)
-    bias = list(latest.bias_nT)
-    sigma = list(latest.sigma_nT)
-    valid = [False, False, False]
-    sources: list[dict[str, Any] | None] = []
-    for i, src in enumerate(source):
-        if src is None:
-            sources.append(None)
-            continue
-        bias[i], sigma[i], valid[i] = src.bias_nT[i], src.sigma_nT[i], True
-        sources.append(
-            {"estimate_id": src.id, "epoch": unix_to_iso(src.epoch_unix), "method": src.method}
+    return current_bias_versioned(session, spacecraft_id)[0]
+
+
+#: the columns a history row shows (never the full ``result``)
+_HISTORY_COLUMNS = (
+    Estimate.id,
+    Estimate.job_id,
+    Estimate.method,
+    Estimate.epoch_unix,
+    Estimate.valid_from_unix,
+    Estimate.valid_to_unix,
+    Estimate.bias_nT,
+    Estimate.sigma_nT,
+    Estimate.valid_axes,
+    Estimate.accepted,
+    Estimate.alert,
+    Estimate.alert_detail,
+    Estimate.created_at,
+)
+
+
+def _history_filter(
+    session: Session,
+    spacecraft_id: int,
+    from_unix: float | None,
+    to_unix: float | None,
+    method: str | None,
+) -> list[Any]:
+    if from_unix is not None and to_unix is not None and from_unix > to_unix:
+        raise InvalidInputError(
+            "'from' is after 'to'",
+            errors=[{"field": "query.from", "message": "must not be after 'to'"}],
         )
-    out.update(
-        bias_nT=bias,
-        sigma_nT=sigma,
-        valid_axes=valid,
-        axis_sources=sources,
-        estimate_id=latest.id,
-        job_id=latest.job_id,
-        alert=latest.alert,
-        spacecraft_id=spacecraft_id,
-    )
-    return out
+    sc_svc.get(session, spacecraft_id)
+    where: list[Any] = [Estimate.spacecraft_id == spacecraft_id]
+    if from_unix is not None:
+        where.append(Estimate.epoch_unix >= from_unix)
+    if to_unix is not None:
+        where.append(Estimate.epoch_unix <= to_unix)
+    if method is not None:
+        where.append(Estimate.method == method)
+    return where
+
+
+def _page_where(
+    session: Session,
+    spacecraft_id: int,
+    from_unix: float | None,
+    to_unix: float | None,
+    method: str | None,
+    after: tuple[float, int] | None,
+) -> list[Any]:
+    where = _history_filter(session, spacecraft_id, from_unix, to_unix, method)
+    if after is not None:
+        where.append(
+            (Estimate.epoch_unix > after[0])
+            | ((Estimate.epoch_unix == after[0]) & (Estimate.id > after[1]))
+        )
+    return where
 
 
 def history(
@@ -334,22 +360,58 @@ def history(
     from_unix: float | None = None,
     to_unix: float | None = None,
     method: str | None = None,
-) -> list[Estimate]:
-    """Every estimate (accepted or not) with from <= epoch <= to, oldest first."""
-    if from_unix is not None and to_unix is not None and from_unix > to_unix:
-        raise InvalidInputError(
-            "'from' is after 'to'",
-            errors=[{"field": "query.from", "message": "must not be after 'to'"}],
-        )
-    sc_svc.get(session, spacecraft_id)
-    q = select(Estimate).where(Estimate.spacecraft_id == spacecraft_id)
-    if from_unix is not None:
-        q = q.where(Estimate.epoch_unix >= from_unix)
-    if to_unix is not None:
-        q = q.where(Estimate.epoch_unix <= to_unix)
-    if method is not None:
-        q = q.where(Estimate.method == method)
-    return list(session.execute(q.order_by(Estimate.epoch_unix, Estimate.id)).scalars())
+    after: tuple[float, int] | None = None,
+    limit: int | None = None,
+) -> list[Any]:
+    """Every estimate (accepted or not) with from <= epoch <= to, oldest first, as rows of the
+    history columns. ``after`` (epoch, id): only rows after it in that order; ``limit``: at
+    most that many."""
+    where = _page_where(session, spacecraft_id, from_unix, to_unix, method, after)
+    q = select(*_HISTORY_COLUMNS).where(*where).order_by(Estimate.epoch_unix, Estimate.id)
+    if limit is not None:
+        q = q.limit(limit)
+    return list(session.execute(q).all())
+
+
+def history_json(
+    session: Session,
+    spacecraft_id: int,
+    *,
+    from_unix: float | None = None,
+    to_unix: float | None = None,
+    method: str | None = None,
+    after: tuple[float, int] | None = None,
+    limit: int | None = None,
+) -> tuple[bytes, tuple[float, int] | None]:
+    """The rows of :func:`history` as a JSON list of :func:`estimate_summary` documents
+    (app.services.history_json), and the cursor of the next page (None: no more rows)."""
+    where = _page_where(session, spacecraft_id, from_unix, to_unix, method, after)
+    rows = history_text.fetch(session, where, None if limit is None else limit + 1)
+    if limit is None or len(rows) <= limit:
+        return history_text.render(rows), None
+    rows = rows[:limit]
+    return history_text.render(rows), (float(rows[-1].epoch_unix), int(rows[-1].id))
+
+
+def history_version(
+    session: Session,
+    spacecraft_id: int,
+    *,
+    from_unix: float | None = None,
+    to_unix: float | None = None,
+    method: str | None = None,
+) -> tuple[int, int, int]:
+    """(count, greatest id, sum of job ids) of the estimates a history query selects: they
+    change whenever its answer does (estimates are only added, or lose their job)."""
+    where = _history_filter(session, spacecraft_id, from_unix, to_unix, method)
+    n, top, jobs = session.execute(
+        select(
+            func.count(Estimate.id),
+            func.coalesce(func.max(Estimate.id), 0),
+            func.coalesce(func.sum(func.coalesce(Estimate.job_id, 0)), 0),
+        ).where(*where)
+    ).one()
+    return int(n), int(top), int(jobs)
 
 
 HISTORY_CSV_COLUMNS = (
@@ -383,7 +445,7 @@ def _cell(v: Any) -> str:
     return str(v)
 
 
-def history_csv(rows: Sequence[Estimate]) -> bytes:
+def history_csv(rows: Sequence[Any]) -> bytes:
     """The history as CSV (one row per estimate; empty cell for a missing number)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")

@@ -27,7 +27,7 @@ from app.services import passes as pass_svc
 from app.services import spacecraft as sc_svc
 from calib_core import SECONDS_PER_DAY, iso_to_unix, unix_to_iso
 
-from . import plots
+from . import fleet_data, plots
 
 #: window lengths offered on the spacecraft page (days)
 WINDOW_DAYS = (7, 30, 90, 365)
@@ -107,17 +107,23 @@ def _floats(values: list[Any] | None) -> list[float | None]:
     return out
 
 
+def axes_of(cur: dict[str, Any]) -> list[AxisValue]:
+    """The axes of a current-bias document ({}: no estimate)."""
+    if not cur:
+        return [AxisValue(a, None, None, False) for a in plots.AXES]
+    b, s = _floats(cur.get("bias_nT")), _floats(cur.get("sigma_nT"))
+    valid = [bool(v) for v in cur.get("valid_axes", [False] * 3)]
+    sources = cur.get("axis_sources") or [None, None, None]
+    return [AxisValue(a, b[i], s[i], valid[i], sources[i]) for i, a in enumerate(plots.AXES)]
+
+
 def current_axes(session: Session, spacecraft_id: int) -> tuple[list[AxisValue], dict[str, Any]]:
     """The current bias per axis and the whole current-bias document ({} without estimate)."""
     try:
         cur = est_svc.current_bias(session, spacecraft_id)
     except NotFoundError:
-        return [AxisValue(a, None, None, False) for a in plots.AXES], {}
-    b, s = _floats(cur.get("bias_nT")), _floats(cur.get("sigma_nT"))
-    valid = [bool(v) for v in cur.get("valid_axes", [False] * 3)]
-    sources = cur.get("axis_sources") or [None, None, None]
-    axes = [AxisValue(a, b[i], s[i], valid[i], sources[i]) for i, a in enumerate(plots.AXES)]
-    return axes, cur
+        cur = {}
+    return axes_of(cur), cur
 
 
 def _latest_estimate(session: Session, spacecraft_id: int) -> Estimate | None:
@@ -146,15 +152,15 @@ def _pass_count(session: Session, spacecraft_id: int) -> int:
 def _states(
     *,
     cur: dict[str, Any],
-    latest: Estimate | None,
-    last_job: Job | None,
+    latest: Any,
+    last_status: str | None,
     lookback_days: float,
     now_unix: float,
 ) -> list[tuple[str, str]]:
     out: list[tuple[str, str]] = []
     if cur.get("alert"):
         out.append(("alert", "bias jump"))
-    if last_job is not None and API_STATUS.get(last_job.status) == "failed":
+    if last_status is not None and API_STATUS.get(last_status) == "failed":
         out.append(("alert", "last job failed"))
     if latest is None:
         out.append(("warn", "no estimate yet"))
@@ -175,15 +181,22 @@ def _states(
 def fleet(
     session: Session, *, now_unix: float | None = None, only: Collection[int] | None = None
 ) -> list[FleetRow]:
-    """One row per spacecraft (id order); ``only``: these spacecraft (a limited key)."""
+    """One row per spacecraft (id order); ``only``: these spacecraft (a limited key). A
+    constant number of queries (app.ui.fleet_data) however many spacecraft."""
     now = utcnow().timestamp() if now_unix is None else now_unix
     views, _ = sc_svc.list_views(session, limit=10_000, offset=0, only=only)
+    ids = [v.spacecraft.id for v in views]
+    currents = fleet_data.current_biases(session, ids)
+    latests = fleet_data.latest_estimates(session, ids)
+    job_status = fleet_data.latest_job_status(session, ids)
+    passes = fleet_data.pass_stats(session, ids)
     rows = []
     for v in views:
         sc = v.spacecraft
-        axes, cur = current_axes(session, sc.id)
-        latest = _latest_estimate(session, sc.id)
-        jobs, _n = list_jobs(session, spacecraft_id=sc.id, limit=1)
+        cur = currents.get(sc.id, {})
+        latest = latests.get(sc.id)
+        status = job_status.get(sc.id)
+        n_passes, last_pass = passes.get(sc.id, (0, None))
         est_cfg = (sc.config or {}).get("estimation", {})
         rows.append(
             FleetRow(
@@ -191,16 +204,16 @@ def fleet(
                 name=sc.name,
                 norad_id=sc.norad_id,
                 method=str(est_cfg.get("method", "orbit_geometry")),
-                axes=axes,
+                axes=axes_of(cur),
                 epoch_unix=None if latest is None else latest.epoch_unix,
-                last_pass_unix=est_svc.latest_data_unix(session, sc.id),
-                passes=_pass_count(session, sc.id),
+                last_pass_unix=last_pass,
+                passes=n_passes,
                 alert=bool(cur.get("alert")),
-                busy=bool(jobs) and jobs[0].status in ("queued", "running"),
+                busy=status in ("queued", "running"),
                 states=_states(
                     cur=cur,
                     latest=latest,
-                    last_job=jobs[0] if jobs else None,
+                    last_status=status,
                     lookback_days=float(est_cfg.get("lookback_days", 3)),
                     now_unix=now,
                 ),

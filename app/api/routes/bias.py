@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+import math
+from typing import Annotated, Any, Literal
+from urllib.parse import urlencode
 
 from fastapi import APIRouter, Query, Request, Response
 
+from app.api.caching import conditional, entity_tag, json_response, model_ordered
 from app.api.deps import SessionDep, Viewer
 from app.api.params import parse_time
 from app.api.problems import problem_responses
 from app.api.schemas import CurrentBias, HistoryRow
+from app.errors import InvalidInputError
 from app.services import estimates as svc
 
 router = APIRouter(prefix="/spacecraft/{spacecraft_id}/bias", tags=["bias"])
@@ -30,13 +34,40 @@ _HISTORY_CSV = (
         "valid axis), except `bias_nT`, `sigma_nT` and `valid_axes`, which are composed per "
         "axis from the latest accepted estimate valid on that axis (by epoch); "
         "`axis_sources` names it per axis (null: no estimate determines that axis, its value "
-        "is the latest estimate's, for information only). 404 when there is none. Role: viewer."
+        "is the latest estimate's, for information only). 404 when there is none. "
+        "`ETag` and `Cache-Control: private, no-cache`: send `If-None-Match` to get 304 while "
+        "it is unchanged. Role: viewer."
     ),
     response_model=CurrentBias,
-    responses=problem_responses(401, 404),
+    responses={
+        304: {"description": "unchanged since the ETag sent"},
+        **problem_responses(401, 404),
+    },
 )
-def current_bias(spacecraft_id: int, session: SessionDep, _: Viewer) -> CurrentBias:
-    return CurrentBias.model_validate(svc.current_bias(session, spacecraft_id))
+def current_bias(spacecraft_id: int, request: Request, session: SessionDep, _: Viewer) -> Response:
+    doc, version = svc.current_bias_versioned(session, spacecraft_id)
+    return conditional(
+        request,
+        entity_tag("current", spacecraft_id, version),
+        lambda: json_response(model_ordered(CurrentBias, doc)),
+    )
+
+
+def _cursor(value: str | None) -> tuple[float, int] | None:
+    """``after``: ``<epoch_unix>_<id>`` of the last row of the previous page."""
+    if value is None or value == "":
+        return None
+    epoch, sep, ident = value.rpartition("_")
+    try:
+        out = (float(epoch), int(ident))
+    except ValueError:
+        out = None
+    if not sep or out is None or not math.isfinite(out[0]):
+        raise InvalidInputError(
+            f"query parameter 'after': {value!r} is not a history cursor",
+            errors=[{"field": "query.after", "message": "not a cursor (<epoch_unix>_<id>)"}],
+        )
+    return out
 
 
 @router.get(
@@ -46,11 +77,15 @@ def current_bias(spacecraft_id: int, session: SessionDep, _: Viewer) -> CurrentB
         "Every estimate with from <= epoch <= to (ISO 8601 or Unix seconds), oldest first: "
         "id, job, method, epoch, validity, bias and sigma (nT, magnetometer frame), valid "
         "axes, accepted, alert (and what it compared). JSON list, or CSV with "
-        "`Accept: text/csv` or `format=csv`. Role: viewer."
+        "`Accept: text/csv` or `format=csv`. `limit` pages it: when more rows follow, "
+        '`Link: <...>; rel="next"` gives the next page (`after`, a cursor). `ETag` and '
+        "`Cache-Control: private, no-cache`: send `If-None-Match` to get 304 while it is "
+        "unchanged. Role: viewer."
     ),
     response_model=list[HistoryRow],
     responses={
         200: {"content": {"text/csv": {"example": _HISTORY_CSV}}},
+        304: {"description": "unchanged since the ETag sent"},
         **problem_responses(401, 404, 422),
     },
 )
@@ -66,15 +101,38 @@ def bias_history(
         Query(description="only this method"),
     ] = None,
     format: Annotated[Literal["json", "csv"] | None, Query(description="json or csv")] = None,
-) -> list[HistoryRow] | Response:
-    rows = svc.history(
-        session,
-        spacecraft_id,
-        from_unix=parse_time(from_, "from"),
-        to_unix=parse_time(to, "to"),
-        method=method,
-    )
+    limit: Annotated[
+        int | None, Query(ge=1, le=100_000, description="at most this many rows (a page)")
+    ] = None,
+    after: Annotated[
+        str | None, Query(description="the next page: the cursor of the `Link: rel=next`")
+    ] = None,
+) -> Response:
+    t0, t1 = parse_time(from_, "from"), parse_time(to, "to")
+    cursor = _cursor(after)
     accept = request.headers.get("accept", "")
-    if format == "csv" or (format is None and "text/csv" in accept):
-        return Response(svc.history_csv(rows), media_type="text/csv")
-    return [HistoryRow.model_validate(svc.estimate_summary(e)) for e in rows]
+    csv_out = format == "csv" or (format is None and "text/csv" in accept)
+    version = svc.history_version(session, spacecraft_id, from_unix=t0, to_unix=t1, method=method)
+    tag = entity_tag("history", spacecraft_id, csv_out, t0, t1, method, cursor, limit, version)
+
+    def render() -> Response:
+        page: dict[str, Any] = {"from_unix": t0, "to_unix": t1, "method": method, "after": cursor}
+        nxt: tuple[float, int] | None = None
+        if csv_out:
+            rows = svc.history(
+                session, spacecraft_id, **page, limit=None if limit is None else limit + 1
+            )
+            if limit is not None and len(rows) > limit:
+                rows = rows[:limit]
+                nxt = (rows[-1].epoch_unix, rows[-1].id)
+            resp = Response(svc.history_csv(rows), media_type="text/csv")
+        else:
+            body, nxt = svc.history_json(session, spacecraft_id, **page, limit=limit)
+            resp = Response(body, media_type="application/json")
+        if nxt is not None:
+            query = {k: v for k, v in request.query_params.items() if k != "after"}
+            query["after"] = f"{nxt[0]!r}_{nxt[1]}"
+            resp.headers["Link"] = f'<{request.url.path}?{urlencode(query)}>; rel="next"'
+        return resp
+
+    return conditional(request, tag, render)
