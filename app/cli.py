@@ -39,6 +39,13 @@ def _add_service_commands(sub: Any) -> None:
 
     w = sub.add_parser("worker", help="run a job worker process")
     w.add_argument("--once", action="store_true", help="run at most one job, then exit")
+    w.add_argument(
+        "--concurrency",
+        type=int,
+        default=1,
+        metavar="N",
+        help="run N worker processes (about one per core; default 1)",
+    )
 
     sc = sub.add_parser("scheduler", help="run the recalibration scheduler process")
     sc.add_argument("--once", action="store_true", help="enqueue due slots once, then exit")
@@ -127,7 +134,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if cmd == "worker":
         from app.jobs.worker import run_worker_process
 
-        return run_worker_process(once=args.once)
+        if args.concurrency < 1:
+            print("--concurrency must be at least 1", file=sys.stderr)
+            return 2
+        return run_worker_process(once=args.once, concurrency=args.concurrency)
     if cmd == "scheduler":
         from app.jobs.scheduler import run_scheduler_process
 

@@ -35,6 +35,9 @@ class Settings(BaseSettings):
     worker_shutdown_grace_s: float = Field(
         30.0, ge=0, description="on SIGTERM, time to finish the current job before releasing it"
     )
+    worker_blas_threads: int = Field(
+        1, ge=1, description="BLAS/OpenMP threads of each worker process (threadpoolctl)"
+    )
     scheduler_poll_s: float = Field(30.0, gt=0)
     # alerts
     bias_alert_sigma: float = Field(5.0, gt=0, description="flag a bias change above k sigma")

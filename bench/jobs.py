@@ -21,6 +21,7 @@ import argparse
 import contextlib
 import os
 import socket
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -95,7 +96,11 @@ def store_passes(factory, sc: int, tm, parts: int) -> None:
         pass_svc.store_pass(factory, sc, prepared)
 
 
-def run_workers(url: str, factory, sc: int, config: dict, n_jobs: int, n_workers: int) -> dict:
+def run_workers(
+    url: str, factory, sc: int, config: dict, n_jobs: int, n_workers: int, pool: bool = False
+) -> dict:
+    """``n_workers`` separate ``magbias worker`` processes, or (``pool``) one
+    ``magbias worker --concurrency n_workers``."""
     ids = []
     with factory() as s:
         for _ in range(n_jobs):
@@ -115,10 +120,11 @@ def run_workers(url: str, factory, sc: int, config: dict, n_jobs: int, n_workers
         "PYTHONPATH": str(ROOT),
     }
     t0 = time.perf_counter()
-    procs = [
-        subprocess.Popen([sys.executable, "-m", "app.cli", "worker"], env=env, cwd=ROOT)
-        for _ in range(n_workers)
-    ]
+    cmd = [sys.executable, "-m", "app.cli", "worker"]
+    if pool:
+        procs = [subprocess.Popen([*cmd, "--concurrency", str(n_workers)], env=env, cwd=ROOT)]
+    else:
+        procs = [subprocess.Popen(cmd, env=env, cwd=ROOT) for _ in range(n_workers)]
     try:
         while True:
             with factory() as s:
@@ -230,6 +236,8 @@ def main() -> int:
         "--database-url", default=os.environ.get("MAGBIAS_BENCH_POSTGRES_URL", DEFAULT_URL)
     )
     ap.add_argument("--jobs", type=int, default=40, help="jobs per run")
+    ap.add_argument("--repeat", type=int, default=1, help="rounds of 1 worker vs 2")
+    ap.add_argument("--no-export", action="store_true", help="only the job throughput")
     args = ap.parse_args()
     if not args.database_url.startswith("postgresql"):
         raise SystemExit("this benchmark runs on PostgreSQL")
@@ -257,13 +265,28 @@ def main() -> int:
                 "\njob throughput: each job = orbit_geometry (IGRF mean) on "
                 f"{len(sim.telemetry):,} samples (1 day at 1 Hz)"
             )
-            for workers in (1, 2):
-                r = run_workers(url, factory, sc, full, args.jobs, workers)
+            blas = os.environ.get("MAGBIAS_WORKER_BLAS_THREADS", "1 (default)")
+            print(f"  BLAS threads per worker: {blas}")
+            ratios: dict[str, list[float]] = {"2 workers": [], "--concurrency 2": []}
+            for _ in range(args.repeat):
+                one = run_workers(url, factory, sc, full, args.jobs, 1)
+                two = run_workers(url, factory, sc, full, args.jobs, 2)
+                pool = run_workers(url, factory, sc, full, args.jobs, 2, pool=True)
+                for label, r in (("1 worker", one), ("2 workers", two), ("--concurrency 2", pool)):
+                    print(
+                        f"  {label:16s}: {r['jobs_per_min']:6.1f} jobs/min "
+                        f"({r['jobs']} jobs in {r['span_s']:.1f} s first start to last finish; "
+                        f"{r['wall_s']:.1f} s with start-up; {r['mean_job_s']:.2f} s per job)"
+                    )
+                ratios["2 workers"].append(two["jobs_per_min"] / one["jobs_per_min"])
+                ratios["--concurrency 2"].append(pool["jobs_per_min"] / one["jobs_per_min"])
+            for label, v in ratios.items():
                 print(
-                    f"  {workers} worker(s): {r['jobs_per_min']:6.1f} jobs/min "
-                    f"({r['jobs']} jobs in {r['span_s']:.1f} s first start to last finish; "
-                    f"{r['wall_s']:.1f} s with worker start-up; {r['mean_job_s']:.2f} s per job)"
+                    f"  {label} / 1 worker, jobs/min: min {min(v):.2f}  "
+                    f"median {statistics.median(v):.2f}  max {max(v):.2f}  (target >= 1.7)"
                 )
+            if args.no_export:
+                return 0
             # export: a day at 10 Hz with an estimate covering it
             sim10 = simulate(
                 SimulationSpec(

@@ -302,10 +302,19 @@ class Worker:
             _log.warning("job event not recorded: %s", exc, extra=self._extra(job))
 
 
-def run_worker_process(once: bool = False) -> int:
-    """``magbias worker``: run jobs until SIGTERM/SIGINT (``once``: at most one job)."""
+def run_worker_process(once: bool = False, concurrency: int = 1) -> int:
+    """``magbias worker``: run jobs until SIGTERM/SIGINT (``once``: at most one job each);
+    ``concurrency`` > 1: that many worker processes (app.jobs.pool). Each limits its BLAS
+    threads to ``MAGBIAS_WORKER_BLAS_THREADS``."""
+    from app.settings import get_settings
+
+    from .pool import limit_blas_threads, run_worker_pool
     from .process import role_process
 
+    blas_threads = get_settings().worker_blas_threads
+    if concurrency > 1:
+        return run_worker_pool(concurrency, once=once, blas_threads=blas_threads)
+    limit_blas_threads(blas_threads)
     with role_process(Worker) as worker:
         if once:
             worker.run_once()
