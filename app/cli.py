@@ -36,6 +36,13 @@ def _add_service_commands(sub: Any) -> None:
     s.add_argument("--no-worker", action="store_true", help="do not run the in-process job worker")
     s.add_argument("--no-scheduler", action="store_true", help="no in-process scheduler")
     s.add_argument("--no-migrate", action="store_true", help="do not apply migrations on start")
+    s.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        metavar="N",
+        help="N HTTP processes (the job worker and scheduler still run once)",
+    )
 
     w = sub.add_parser("worker", help="run a job worker process")
     w.add_argument("--once", action="store_true", help="run at most one job, then exit")
@@ -123,6 +130,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if cmd == "serve":
         from app.server import serve
 
+        if args.workers < 1:
+            print("--workers must be at least 1", file=sys.stderr)
+            return 2
         return serve(
             host=args.host,
             port=args.port,
@@ -130,6 +140,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             scheduler=not args.no_scheduler,
             migrate=not args.no_migrate,
             say=say,
+            workers=args.workers,
         )
     if cmd == "worker":
         from app.jobs.worker import run_worker_process

@@ -1,4 +1,8 @@
-"""``magbias serve``: migrate, make sure an admin key exists, run uvicorn."""
+"""``magbias serve``: migrate, make sure an admin key exists, run uvicorn.
+
+``--workers N`` (N > 1) runs N HTTP processes (uvicorn's multi-process mode: a supervisor
+that restarts a process that dies); the in-process job worker and scheduler then run once, in
+the supervisor, not in the HTTP processes."""
 
 from __future__ import annotations
 
@@ -6,6 +10,7 @@ import logging
 import sys
 from collections.abc import Callable
 
+from fastapi import FastAPI
 from sqlalchemy.exc import SQLAlchemyError
 
 from app.settings import get_settings
@@ -18,6 +23,7 @@ def serve(
     scheduler: bool = True,
     migrate: bool = True,
     say: Callable[[str], None] = logging.getLogger("magbias").info,
+    workers: int = 1,
 ) -> int:
     """Run the service; ``say`` shows the operator the bootstrap admin key and the address."""
     import uvicorn
@@ -54,8 +60,47 @@ def serve(
 
     seed_demo_on_start(settings, say=say)
     say(f"magbias listening on http://{host}:{port} (dashboard at /ui, API docs at /docs)")
+    if workers > 1:
+        return _serve_processes(host, port, workers, worker=worker, scheduler=scheduler)
     app = create_app(settings, worker=worker, scheduler=scheduler)
     warm_up()  # ~0.2 s now instead of on the first upload
     uvicorn.run(app, host=host, port=port, log_config=None, access_log=False)
+    sys.stdout.flush()
+    return 0
+
+
+def http_app() -> FastAPI:
+    """The app of one HTTP process of ``--workers N`` (no job worker, no scheduler)."""
+    from app.logging_setup import configure_logging
+    from app.main import create_app
+    from app.services.passes import warm_up
+
+    settings = get_settings()
+    configure_logging(settings.log_level, settings.log_json)
+    app = create_app(settings)
+    warm_up()
+    return app
+
+
+def _serve_processes(host: str, port: int, n: int, *, worker: bool, scheduler: bool) -> int:
+    """uvicorn with ``n`` processes running :func:`http_app`; the job worker and the
+    scheduler (when asked for) run here in the supervisor, once for the whole server."""
+    import uvicorn
+
+    from app.jobs.runtime import start_background
+
+    stop = start_background(get_settings(), worker=worker, scheduler=scheduler)
+    try:
+        uvicorn.run(
+            "app.server:http_app",
+            factory=True,
+            host=host,
+            port=port,
+            workers=n,
+            log_config=None,
+            access_log=False,
+        )
+    finally:
+        stop()
     sys.stdout.flush()
     return 0
