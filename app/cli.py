@@ -41,14 +41,29 @@ def _add_service_commands(sub: Any) -> None:
     s.add_argument("--no-worker", action="store_true", help="do not run the in-process job worker")
     s.add_argument("--no-scheduler", action="store_true", help="no in-process scheduler")
     s.add_argument("--no-migrate", action="store_true", help="do not apply migrations on start")
+    s.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        metavar="N",
+        help="N HTTP processes (the job worker and scheduler still run once)",
+    )
 
     w = sub.add_parser("worker", help="run a job worker process")
     w.add_argument("--once", action="store_true", help="run at most one job, then exit")
+    w.add_argument(
+        "--concurrency",
+        type=int,
+        default=1,
+        metavar="N",
+        help="run N worker processes (about one per core; default 1)",
+    )
 
     sc = sub.add_parser("scheduler", help="run the recalibration scheduler process")
     sc.add_argument("--once", action="store_true", help="enqueue due slots once, then exit")
 
     sub.add_parser("migrate", help="apply database migrations to MAGBIAS_DATABASE_URL")
+    sub.add_parser("rebuild-current", help="recompute the stored current bias of every spacecraft")
 
     ak = sub.add_parser("apikey", help="manage API keys")
     aks = ak.add_subparsers(dest="apikey_command", required=True, metavar="ACTION")
@@ -123,6 +138,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if cmd == "serve":
         from app.server import serve
 
+        if args.workers < 1:
+            print("--workers must be at least 1", file=sys.stderr)
+            return 2
         return serve(
             host=args.host,
             port=args.port,
@@ -130,11 +148,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             scheduler=not args.no_scheduler,
             migrate=not args.no_migrate,
             say=say,
+            workers=args.workers,
         )
     if cmd == "worker":
         from app.jobs.worker import run_worker_process
 
-        return run_worker_process(once=args.once)
+        if args.concurrency < 1:
+            print("--concurrency must be at least 1", file=sys.stderr)
+            return 2
+        return run_worker_process(once=args.once, concurrency=args.concurrency)
     if cmd == "scheduler":
         from app.jobs.scheduler import run_scheduler_process
 
@@ -145,6 +167,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         upgrade_head()
         print("database is at the latest migration")
         return 0
+    if cmd == "rebuild-current":
+        from app.services.current import rebuild_current_cli
+
+        return rebuild_current_cli(say=say)
     if cmd == "apikey":
         from app.services.auth import create_api_key_cli, revoke_api_key_cli
 

@@ -35,6 +35,9 @@ class Settings(BaseSettings):
     worker_shutdown_grace_s: float = Field(
         30.0, ge=0, description="on SIGTERM, time to finish the current job before releasing it"
     )
+    worker_blas_threads: int = Field(
+        1, ge=1, description="BLAS/OpenMP threads of each worker process (threadpoolctl)"
+    )
     scheduler_poll_s: float = Field(30.0, gt=0)
     # per-key rate limits ("limits" notation, e.g. "120/minute"; empty: no limit)
     upload_rate_limit: str = Field("120/minute", description="pass uploads per key")
