@@ -18,6 +18,14 @@ from numpy.typing import NDArray
 from ._blocks import Blocks, cluster_ids
 from ._companion import Fit, d_matrix, d_sigma_matrix
 from ._covariance import Covariance
+from ._model_terms import (
+    Terms,
+    group_polynomial,
+    poly_map,
+    regressors_report,
+    scale_report,
+    time_shift_report,
+)
 from ._ring_current import RING_CURRENT_PRIOR_NT
 from .context import Context
 from .result import BiasPolynomial, EstimateResult, ModeBias
@@ -36,24 +44,12 @@ _SIGMA_NOTE = (
 MIN_BATCHES_PER_MODE = 5
 
 
-def time_weighted_mean(
-    values: dict[str, FloatArray], covs: FloatArray, seconds: dict[str, float], order: list[str]
-) -> tuple[FloatArray, FloatArray]:
-    """Time-weighted mean of per-mode vectors and its covariance.
-
-    ``covs`` is the joint covariance of the stacked vectors in ``order`` (3 per mode).
-    """
-    total = sum(seconds[m] for m in order)
-    L = np.hstack([np.eye(3) * (seconds[m] / total) for m in order])  # (3, 3 k)
-    mean = L @ np.concatenate([values[m] for m in order])
-    return np.asarray(mean, dtype=np.float64), np.asarray(L @ covs @ L.T, dtype=np.float64)
-
-
 @dataclass
 class _Groups:
     """Per bias group (a mode label, or ``all``): the estimate and what backs it."""
 
     bias: dict[str, FloatArray] = field(default_factory=dict)
+    poly: dict[str, BiasPolynomial] = field(default_factory=dict)
     sigma: dict[str, FloatArray] = field(default_factory=dict)  # statistical (+) model error
     valid: dict[str, BoolArray] = field(default_factory=dict)
     seconds: dict[str, float] = field(default_factory=dict)  # data time of the used blocks
@@ -61,8 +57,9 @@ class _Groups:
     why: dict[str, str] = field(default_factory=dict)  # why some axes are not valid
 
 
-def _group_estimates(ctx: Context, fit: Fit) -> _Groups:
-    """Bias, sigma and validity of every group of the fit's layout."""
+def _group_estimates(ctx: Context, fit: Fit, terms: Terms, epoch_unix: float) -> _Groups:
+    """Bias Delta(epoch), its polynomial, sigma and validity of every group of the fit's layout
+    (sigma of Delta(epoch) from the coefficients' covariance)."""
     cfg = ctx.config
     blocks, layout, cv = fit.blocks, fit.layout, fit.covariance
     group = layout.group_of(blocks.mode)
@@ -72,9 +69,9 @@ def _group_estimates(ctx: Context, fit: Fit) -> _Groups:
     out = _Groups()
     for g, label in enumerate(layout.groups):
         sel = fit.used & (group == g)
-        sl = layout.bias(g)
-        out.bias[label] = fit.x[sl].copy()
-        out.sigma[label] = np.sqrt(np.clip(np.diag(cv.cov[sl, sl]), 0.0, None) + model2)
+        out.poly[label], cov_epoch = group_polynomial(fit, g, terms, epoch_unix)
+        out.bias[label] = out.poly[label].coefficients_nT[:, 0].copy()
+        out.sigma[label] = np.sqrt(np.clip(np.diag(cov_epoch), 0.0, None) + model2)
         out.batches[label] = int(np.unique(cluster[sel]).size)
         out.seconds[label] = float(np.sum(blocks.count[sel])) * step
         out.valid[label] = (
@@ -92,25 +89,31 @@ def _group_estimates(ctx: Context, fit: Fit) -> _Groups:
 
 
 def _common_bias(
-    ctx: Context, fit: Fit, groups: _Groups
-) -> tuple[FloatArray, FloatArray, BoolArray]:
-    """The common bias, sigma and validity: the single group's, or the time-weighted mean of the
-    modes (covariance from the joint one), valid only where every mode is."""
+    ctx: Context, fit: Fit, groups: _Groups, terms: Terms, epoch_unix: float
+) -> tuple[BiasPolynomial, FloatArray, BoolArray]:
+    """The common Delta(t), sigma of Delta(epoch) and validity: the single group's, or the
+    time-weighted mean of the modes' polynomials (covariance from the joint one), valid only
+    where every mode is."""
     cfg, layout = ctx.config, fit.layout
     if layout.groups == ("all",):
-        return groups.bias["all"], groups.sigma["all"], groups.valid["all"]
+        return groups.poly["all"], groups.sigma["all"], groups.valid["all"]
     order = [g for g in layout.groups if groups.seconds[g] > 0]
     if not order:
-        return np.zeros(3), np.full(3, float(cfg.bias_prior_nT)), np.zeros(3, dtype=bool)
-    keep = np.concatenate(
-        [np.arange(3 * i, 3 * i + 3) for i, g in enumerate(layout.groups) if g in order]
-    )
-    cov = fit.covariance.cov[np.ix_(keep, keep)]
-    bias, cov_mean = time_weighted_mean(groups.bias, cov, groups.seconds, order)
+        zero = BiasPolynomial.constant(np.zeros(3), epoch_unix)
+        return zero, np.full(3, float(cfg.bias_prior_nT)), np.zeros(3, dtype=bool)
+    total = sum(groups.seconds[g] for g in order)
+    L = np.zeros((3 * (terms.degree + 1), layout.p))
+    for g in order:
+        L += groups.seconds[g] / total * poly_map(layout, layout.groups.index(g), terms, epoch_unix)
+    d = terms.degree
+    cov = L @ fit.covariance.cov @ L.T
+    n = d + 1
+    per_axis = np.stack([cov[i * n : (i + 1) * n, i * n : (i + 1) * n] for i in range(3)])
+    poly = BiasPolynomial(d, (L @ fit.x).reshape(3, n), epoch_unix, covariance_nT2=per_axis)
     model2 = float(cfg.model_error_nT) ** 2
-    sigma = np.sqrt(np.clip(np.diag(cov_mean), 0.0, None) + model2)
+    sigma = np.sqrt(np.clip(per_axis[:, 0, 0], 0.0, None) + model2)
     valid = np.logical_and.reduce([groups.valid[g] for g in order])
-    return bias, sigma, valid
+    return poly, sigma, valid
 
 
 def _diagnostics(ctx: Context, fit: Fit, groups: _Groups) -> dict[str, Any]:
@@ -179,7 +182,9 @@ def _add_reason(diag: dict[str, Any], fit: Fit, why: dict[str, str], valid: Bool
         diag["invalid_axes_reason"] = reason
 
 
-def assemble_result(ctx: Context, fit: Fit) -> EstimateResult:
+def assemble_result(
+    ctx: Context, fit: Fit, terms: Terms, rate_max_nT_s: float = 0.0
+) -> EstimateResult:
     """The result fields as ``orbit_geometry`` fills them (docs/methods.md, "Result fields").
 
     Sigma per axis is sqrt(statistical^2 + ``model_error_nT``^2). An axis of a group is valid when
@@ -189,13 +194,16 @@ def assemble_result(ctx: Context, fit: Fit) -> EstimateResult:
     covariance from the joint one) and is valid only where every mode is valid.
     """
     cfg = ctx.config
-    groups = _group_estimates(ctx, fit)
-    bias, sigma, valid = _common_bias(ctx, fit, groups)
     idx_used = _used_samples(fit.blocks, fit.used)
     if idx_used.size:
         valid_from, valid_to = float(ctx.t[idx_used[0]]), float(ctx.t[idx_used[-1]])
     else:
         valid_from, valid_to = float(ctx.t[0]), float(ctx.t[-1])
+    groups = _group_estimates(ctx, fit, terms, valid_to)
+    poly, sigma, valid = _common_bias(ctx, fit, groups, terms, valid_to)
+    bias = poly.coefficients_nT[:, 0].copy()
+    valid = valid & span_sigma_ok(poly, valid_from, cfg.max_sigma_nT, cfg.model_error_nT)
+    if not idx_used.size:
         valid = np.zeros(3, dtype=bool)
     per_mode: dict[str, ModeBias] | None = None
     if cfg.per_mode:
@@ -204,13 +212,14 @@ def assemble_result(ctx: Context, fit: Fit) -> EstimateResult:
                 bias_nT=groups.bias[g],
                 sigma_nT=groups.sigma[g],
                 valid_axes=groups.valid[g],
-                poly=BiasPolynomial.constant(groups.bias[g], valid_to),
+                poly=groups.poly[g],
             )
             for g in fit.layout.groups
         }
     diag = _diagnostics(ctx, fit, groups)
     _add_reason(diag, fit, groups.why, valid)
     samples_used = int(idx_used.size)
+    usable = bool(fit.failure is None and fit.covariance.measured and idx_used.size)
     return EstimateResult(
         method=fit.method,
         bias_nT=np.asarray(bias, dtype=np.float64),
@@ -225,9 +234,12 @@ def assemble_result(ctx: Context, fit: Fit) -> EstimateResult:
         config=cfg.to_dict(),
         geometric_residual_nT=None,
         per_mode=per_mode,
-        poly=BiasPolynomial.constant(bias, valid_to),
+        poly=poly,
         residual_rms_nT=fit.residual_rms_nT,
         diagnostics=diag,
+        regressors=regressors_report(ctx, fit, terms, usable),
+        scale=scale_report(ctx, fit, usable),
+        time_shift_s=time_shift_report(ctx, fit, rate_max_nT_s, usable),
     )
 
 
@@ -252,3 +264,15 @@ def _used_samples(blocks: Blocks, used: BoolArray) -> IntArray:
         return np.zeros(0, dtype=np.intp)
     per_sample = np.repeat(used, blocks.count)
     return np.asarray(blocks.index[per_sample], dtype=np.intp)
+
+
+def span_sigma_ok(
+    poly: BiasPolynomial, valid_from: float, max_sigma_nT: float, model_error_nT: float
+) -> BoolArray:
+    """Axes whose Delta(t) is known to ``max_sigma_nT`` over the whole span (a polynomial of
+    degree >= 1 is least certain at the span's ends); a constant passes trivially."""
+    if poly.degree == 0 or poly.covariance_nT2 is None:
+        return np.ones(3, dtype=bool)
+    t = np.linspace(valid_from, poly.t0_unix, 9)
+    sig = np.sqrt(poly.sigma_at(t) ** 2 + model_error_nT**2)
+    return np.asarray(np.all(sig <= max_sigma_nT, axis=0), dtype=bool)

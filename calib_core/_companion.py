@@ -56,31 +56,72 @@ def robust_keep(z: FloatArray, clip_sigma: float) -> BoolArray:
 
 @dataclass(frozen=True)
 class Layout:
-    """Unknowns: one bias (3) per group (a mode label, or ``all``), then D's six terms (with
-    ``full``), then a small rotation omega (3, rad, with ``rotation``: a misaligned mounting or
-    attitude, B_m = (I + D) R + omega x R + b; only in the model check of ``attitude_ls``, as a
-    rotation leaves |B| unchanged), then the ring-current field q (nT, with ``external``)."""
+    """Unknowns, in this order: one bias offset (3) per group (a mode label, or ``all``); the
+    drift polynomial's higher terms (3 per degree j = 1..``degree``, shared by the groups); the
+    regressor coefficients (3 per regressor, normalised, :mod:`calib_core._model_terms`); D's six
+    terms (with ``full``); a small rotation omega (3, rad, with ``rotation``: a misaligned mounting
+    or attitude, B_m = (I + D) R + omega x R + b; only in the model check of ``attitude_ls``, as a
+    rotation leaves |B| unchanged); the time shift dt (with ``time_shift``, s); the
+    ring-current field q (nT, with ``external``)."""
 
     groups: tuple[str, ...]
     full: bool
     external: bool = False
     rotation: bool = False
+    degree: int = 0
+    regressors: int = 0
+    time_shift: bool = False
 
     @staticmethod
-    def for_blocks(blocks: Blocks, per_mode: bool, full: bool, external: bool = False) -> Layout:
+    def for_blocks(
+        blocks: Blocks,
+        per_mode: bool,
+        full: bool,
+        external: bool = False,
+        degree: int = 0,
+        regressors: int = 0,
+        time_shift: bool = False,
+    ) -> Layout:
         groups = tuple(sorted({str(m) for m in blocks.mode})) if per_mode else ("all",)
-        return Layout(groups=groups or ("all",), full=full, external=external)
+        return Layout(
+            groups=groups or ("all",),
+            full=full,
+            external=external,
+            degree=degree,
+            regressors=regressors,
+            time_shift=time_shift,
+        )
 
     def with_full(self, rotation: bool = False) -> Layout:
         """The same unknowns plus D, and omega with ``rotation`` (the model check's fit)."""
-        return Layout(self.groups, full=True, external=self.external, rotation=rotation)
+        return dataclasses.replace(self, full=True, rotation=rotation)
+
+    @property
+    def n_offsets(self) -> int:
+        return 3 * len(self.groups)
+
+    @property
+    def drift(self) -> slice:
+        """Drift terms, degree-major: (j = 1: x, y, z), (j = 2: x, y, z), ..."""
+        return slice(self.n_offsets, self.n_offsets + 3 * self.degree)
+
+    @property
+    def reg(self) -> slice:
+        """Regressor coefficients, regressor-major: (regressor 0: x, y, z), ..."""
+        return slice(self.drift.stop, self.drift.stop + 3 * self.regressors)
+
+    @property
+    def n_bias_terms(self) -> int:
+        """Offsets, drift and regressor terms: every parameter of b(t)."""
+        return self.reg.stop
 
     @property
     def p(self) -> int:
         return (
-            3 * len(self.groups)
+            self.n_bias_terms
             + (6 if self.full else 0)
             + (3 if self.rotation else 0)
+            + (1 if self.time_shift else 0)
             + (1 if self.external else 0)
         )
 
@@ -89,15 +130,22 @@ class Layout:
 
     @property
     def d(self) -> slice:
-        return slice(3 * len(self.groups), 3 * len(self.groups) + 6)
+        return slice(self.n_bias_terms, self.n_bias_terms + 6)
 
     @property
     def omega(self) -> slice:
         """The rotation terms (only with ``rotation``)."""
         if not self.rotation:
             raise ValueError("this layout has no rotation terms")
-        start = 3 * len(self.groups) + (6 if self.full else 0)
+        start = self.n_bias_terms + (6 if self.full else 0)
         return slice(start, start + 3)
+
+    @property
+    def dt(self) -> int:
+        """Index of the time shift (only with ``time_shift``)."""
+        if not self.time_shift:
+            raise ValueError("this layout has no time-shift term")
+        return self.n_bias_terms + (6 if self.full else 0) + (3 if self.rotation else 0)
 
     @property
     def q(self) -> int:
@@ -113,14 +161,23 @@ class Layout:
         return np.asarray(np.searchsorted(labels, mode), dtype=np.intp)
 
     def prior_sigma(self, bias_prior_nT: float) -> FloatArray:
+        """A-priori 1-sigma of each unknown; drift and (normalised) regressor terms share the
+        bias prior: each may move the bias by that much over the data span or one regressor
+        standard deviation."""
         ps = np.full(self.p, float(bias_prior_nT))
         if self.full:
             ps[self.d] = D_PRIOR
         if self.rotation:
             ps[self.omega] = D_PRIOR
+        if self.time_shift:
+            ps[self.dt] = TIME_SHIFT_PRIOR_S
         if self.external:
             ps[self.q] = RING_CURRENT_PRIOR_NT
         return ps
+
+
+#: a-priori 1-sigma of the time-tag shift (s): a weak bound (missions find tenths of a second)
+TIME_SHIFT_PRIOR_S = 10.0
 
 
 @dataclass

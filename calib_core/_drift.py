@@ -1,8 +1,12 @@
-"""Split-half drift check of a constant-bias estimate (``twostep``, ``attitude_ls``).
+"""Split-half drift check of a companion estimate (``twostep``, ``attitude_ls``): a model-order
+diagnostic of the bias polynomial.
 
-The estimator is re-run on each half of the usable samples; where the halves differ by more
-than ``DRIFT_SIGNIFICANT`` sigmas on any axis, the drift extrapolated to the epoch is added in
-quadrature to sigma. Why and how: docs/methods_derivations.md, "Split-half drift check".
+The estimator is re-run on each half of the usable samples, at the same ``poly_degree``; the
+halves' Delta(t) are compared at the cut between them (half 1 at its end, half 2 at its start,
+sigma from each half's coefficient covariance). Where they differ by more than
+``DRIFT_SIGNIFICANT`` sigmas on any axis, the polynomial does not describe the bias: for a
+constant the drift extrapolated to the epoch is added in quadrature to sigma, for a higher
+degree the difference itself. Why and how: docs/methods_derivations.md, "Split-half drift check".
 """
 
 from __future__ import annotations
@@ -14,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .context import Context, EstimationInputError
-from .result import EstimateResult, ModeBias
+from .result import BiasPolynomial, EstimateResult, ModeBias
 
 FloatArray = NDArray[np.float64]
 
@@ -28,14 +32,31 @@ def _mid_unix(r: EstimateResult) -> float:
     return 0.5 * (r.valid_from_unix + r.valid_to_unix)
 
 
+def _at_cut(
+    bias: FloatArray,
+    sigma: FloatArray,
+    poly: BiasPolynomial | None,
+    t_cut: float,
+    model_error_nT: float,
+) -> tuple[FloatArray, FloatArray]:
+    """A half's Delta and sigma at the cut (its constant bias for degree 0)."""
+    if poly is None or poly.degree == 0 or poly.covariance_nT2 is None:
+        return bias, sigma
+    value = poly.evaluate(np.array([t_cut]))[0]
+    sig = np.sqrt(poly.sigma_at(t_cut)[0] ** 2 + model_error_nT**2)
+    return np.asarray(value, dtype=np.float64), np.asarray(sig, dtype=np.float64)
+
+
 def _extra(
     full_mid: float,
     epoch: float,
     halves: tuple[tuple[FloatArray, FloatArray, NDArray[np.bool_], float], ...],
     common_nT: float,
+    constant: bool = True,
 ) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
     """(extra sigma, difference in sigmas, significant) per axis from the two halves'
-    (bias, sigma, valid, mid time). ``common_nT``, the reference-field error both halves
+    (bias, sigma, valid, mid time), compared at a common time (``constant``: a constant bias,
+    else the polynomials at the cut). ``common_nT``, the reference-field error both halves
     share (``model_error_nT``), cancels in their difference and is taken out of their sigma."""
     (b1, s1, v1, t1), (b2, s2, v2, t2) = halves
     both = v1 & v2
@@ -45,8 +66,9 @@ def _extra(
     significant = both & (z > DRIFT_SIGNIFICANT)
     dt = t2 - t1
     rate = diff / dt if dt > 0 else np.zeros(3)
-    # one significant axis shows the bias is not constant: every axis then gets its change
-    extra = np.where(both & bool(significant.any()), np.abs(rate * (epoch - full_mid)), 0.0)
+    # one significant axis shows the model is inadequate: every axis then gets its change
+    change = np.abs(rate * (epoch - full_mid)) if constant else np.abs(diff)
+    extra = np.where(both & bool(significant.any()), change, 0.0)
     return extra, z, significant
 
 
@@ -55,7 +77,9 @@ def with_drift_check(
 ) -> EstimateResult:
     """Apply the split-half drift check (module docstring) to ``result`` of ``run(ctx)``."""
     idx = np.flatnonzero(ctx.usable)
-    diag: dict[str, Any] = {"test": "first half vs second half of the usable samples"}
+    diag: dict[str, Any] = {
+        "test": "first half vs second half of the usable samples, Delta compared at the cut"
+    }
     result.diagnostics["drift_check"] = diag
     if idx.size < 2 * MIN_SAMPLES_PER_HALF:
         diag["checked"] = False
@@ -74,11 +98,16 @@ def with_drift_check(
             return result
     max_sigma = ctx.config.max_sigma_nT
     epoch = result.epoch_unix
+    me = ctx.config.model_error_nT
+    constant = result.poly is None or result.poly.degree == 0
+    t_cut = float(ctx.t[idx[cut]])
+    at_cut = [_at_cut(h.bias_nT, h.sigma_nT, h.poly, t_cut, me) for h in halves]
     extra, z, significant = _extra(
         _mid_unix(result),
         epoch,
-        tuple((h.bias_nT, h.sigma_nT, h.valid_axes, _mid_unix(h)) for h in halves),
-        ctx.config.model_error_nT,
+        tuple((v, s, h.valid_axes, _mid_unix(h)) for (v, s), h in zip(at_cut, halves, strict=True)),
+        me,
+        constant,
     )
     result.sigma_nT = np.sqrt(result.sigma_nT**2 + extra**2)
     result.valid_axes = result.valid_axes & (result.sigma_nT <= max_sigma)
@@ -99,28 +128,44 @@ def with_drift_check(
         added_to_sigma_nT=[float(x) for x in extra],
     )
     if result.per_mode:
-        per_mode_extra: dict[str, list[float]] = {}
-        for mode, mb in result.per_mode.items():
-            got = [h.per_mode.get(mode) if h.per_mode else None for h in halves]
-            if got[0] is None or got[1] is None:
-                continue
-            m_extra, _, _ = _extra(
-                _mid_unix(result),
-                epoch,
-                tuple(
-                    (g.bias_nT, g.sigma_nT, g.valid_axes, _mid_unix(h))
-                    for g, h in zip(got, halves, strict=True)
-                    if g is not None
-                ),
-                ctx.config.model_error_nT,
-            )
-            sigma = np.sqrt(mb.sigma_nT**2 + m_extra**2)
-            result.per_mode[mode] = ModeBias(
-                bias_nT=mb.bias_nT,
-                sigma_nT=sigma,
-                valid_axes=mb.valid_axes & (sigma <= max_sigma),
-                poly=mb.poly,
-            )
-            per_mode_extra[mode] = [float(x) for x in m_extra]
-        diag["per_mode_added_to_sigma_nT"] = per_mode_extra
+        diag["per_mode_added_to_sigma_nT"] = _per_mode_check(
+            result, halves, t_cut, me, constant, max_sigma
+        )
     return result
+
+
+def _per_mode_check(
+    result: EstimateResult,
+    halves: list[EstimateResult],
+    t_cut: float,
+    me: float,
+    constant: bool,
+    max_sigma: float,
+) -> dict[str, list[float]]:
+    """The check of each mode's bias (per-mode estimates); updates ``result.per_mode``."""
+    assert result.per_mode is not None
+    out: dict[str, list[float]] = {}
+    for mode, mb in result.per_mode.items():
+        got = [h.per_mode.get(mode) if h.per_mode else None for h in halves]
+        if got[0] is None or got[1] is None:
+            continue
+        m_extra, _, _ = _extra(
+            _mid_unix(result),
+            result.epoch_unix,
+            tuple(
+                (*_at_cut(g.bias_nT, g.sigma_nT, g.poly, t_cut, me), g.valid_axes, _mid_unix(h))
+                for g, h in zip(got, halves, strict=True)
+                if g is not None
+            ),
+            me,
+            constant,
+        )
+        sigma = np.sqrt(mb.sigma_nT**2 + m_extra**2)
+        result.per_mode[mode] = ModeBias(
+            bias_nT=mb.bias_nT,
+            sigma_nT=sigma,
+            valid_axes=mb.valid_axes & (sigma <= max_sigma),
+            poly=mb.poly,
+        )
+        out[mode] = [float(x) for x in m_extra]
+    return out

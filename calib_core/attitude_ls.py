@@ -25,6 +25,7 @@ from ._blocks import Blocks, cluster_ids, make_blocks, orbit_period_s
 from ._companion import Fit, Layout, d_matrix, empty_fit, robust_keep, with_model_check
 from ._covariance import batch_covariance, prior_scale_for
 from ._lsq import solve_with_prior
+from ._model_terms import bias_design, degree_test, make_terms, resolved_degree
 from ._ring_current import ring_current_axis_by_sample
 from .context import Context, EstimationInputError
 from .frames import matvec
@@ -39,16 +40,28 @@ _MAX_ITER = 20
 _Q_TOL_NT = 1e-4
 
 
-def _design(R: FloatArray, Rd: FloatArray | None, group: IntArray, layout: Layout) -> FloatArray:
+@dataclass(frozen=True)
+class _Cols:
+    """Per-block columns besides the reference field: the bias basis (drift, regressors) and the
+    rate of the reference field (nT/s, for the time shift; None without)."""
+
+    group: IntArray  # (K,) bias group of each block
+    basis: FloatArray  # (K, c), :class:`calib_core._model_terms.Terms`
+    rdot: FloatArray | None  # (K, 3)
+
+
+def _design(R: FloatArray, Rd: FloatArray | None, cols: _Cols, layout: Layout) -> FloatArray:
     """(3 K, p) design matrix, rows ordered block-major (x, y, z of block 0, then block 1...).
 
-    ``R`` (K, 3) multiplies D's terms; ``Rd`` (K, 3), mount^T A d, is the column of q.
+    ``R`` (K, 3) multiplies D's terms; ``Rd`` (K, 3), mount^T A d, is the column of q; the
+    time shift's column is dR/dt (the product D dt dR/dt, below 0.01 nT, is neglected).
     """
     K = R.shape[0]
     G = np.zeros((K, 3, layout.p))
-    rows = np.arange(K)
-    for i in range(3):
-        G[rows, i, 3 * group + i] = 1.0
+    G[:, :, : layout.n_bias_terms] = bias_design(layout, cols.group, cols.basis)
+    if layout.time_shift:
+        assert cols.rdot is not None
+        G[:, :, layout.dt] = cols.rdot
     if layout.full:
         d0 = layout.d.start
         x, y, z = R[:, 0], R[:, 1], R[:, 2]
@@ -90,12 +103,16 @@ def estimate_attitude_ls(ctx: Context) -> EstimateResult:
     candidate = ctx.usable & ctx.attitude_known & np.isfinite(R_all).all(axis=1)
     blocks = make_blocks(ctx.t, ctx.tm.mode, candidate, ac.max_rate_Hz)
     external = ac.external_field == "ring_current"
-    layout = Layout.for_blocks(blocks, cfg.per_mode, ac.full, external)
+    terms = make_terms(ctx, blocks, resolved_degree(cfg, "attitude_ls"))
+    layout = Layout.for_blocks(
+        blocks, cfg.per_mode, ac.full, external, terms.degree, len(terms.names), ac.time_shift
+    )
     period = orbit_period_s(ctx.r_km, ctx.v_km_s, blocks.index)
     if len(blocks) < 2:
         prior = layout.prior_sigma(cfg.bias_prior_nT)
         reason = "no usable samples (finite, with ephemeris and attitude, magnetorquer off)"
-        return assemble_result(ctx, empty_fit("attitude_ls", blocks, layout, period, prior, reason))
+        fit0 = empty_fit("attitude_ls", blocks, layout, period, prior, reason)
+        return assemble_result(ctx, fit0, terms)
 
     noise = ctx.noise_nT
     white2 = noise**2 if np.all(np.isfinite(noise)) else np.zeros(3)
@@ -106,11 +123,32 @@ def estimate_attitude_ls(ctx: Context) -> EstimateResult:
         axis = ring_current_axis_by_sample(blocks, ctx.n)
         # mount^T A d; the mount is constant, so it is applied to the block means
         Rd = blocks.mean(matvec(ctx.attitude_rows, axis)) @ ctx.mount
-    fit = _fit(blocks, B, R, Rd, white2, period, layout, ctx)
+    rdot = block_rate(R, blocks) if ac.time_shift else None
+    cols = _Cols(group=layout.group_of(blocks.mode), basis=terms.basis, rdot=rdot)
+    fit = _fit(blocks, B, R, Rd, white2, period, layout, ctx, cols)
     if not layout.full:
         check = layout.with_full(rotation=True)  # scale, non-orthogonality and misalignment
-        fit = with_model_check(fit, _fit(blocks, B, R, Rd, white2, period, check, ctx))
-    return assemble_result(ctx, fit)
+        fit = with_model_check(fit, _fit(blocks, B, R, Rd, white2, period, check, ctx, cols))
+    fit.diagnostics["degree_test"] = degree_test(fit, terms)
+    if rdot is not None:
+        fit.diagnostics["field_rate_rms_nT_s"] = float(np.sqrt(np.mean(rdot**2)))
+    rate_max = float(np.max(np.linalg.norm(rdot, axis=1))) if rdot is not None else 0.0
+    return assemble_result(ctx, fit, terms, rate_max)
+
+
+def block_rate(values: FloatArray, blocks: Blocks) -> FloatArray:
+    """(K, 3) time derivative of block means (per second): central differences between
+    neighbouring blocks of the same mode at most ``max(2 block, 3 sample steps)`` apart,
+    one-sided where only one neighbour is, 0 for an isolated block."""
+    K = len(blocks)
+    k = np.arange(K)
+    near = max(2.0 * blocks.block_s, 3.0 * blocks.sample_step_s)
+    same = (blocks.mode[1:] == blocks.mode[:-1]) & (np.diff(blocks.t_unix) <= near)
+    prev = np.where(np.r_[False, same], k - 1, k)
+    nxt = np.where(np.r_[same, False], k + 1, k)
+    dt = blocks.t_unix[nxt] - blocks.t_unix[prev]
+    rate = (values[nxt] - values[prev]) / np.where(dt > 0, dt, 1.0)[:, None]
+    return np.asarray(np.where((dt > 0)[:, None], rate, 0.0), dtype=np.float64)
 
 
 @dataclass
@@ -128,7 +166,7 @@ def _irls(
     y: FloatArray,
     R: FloatArray,
     Rd: FloatArray | None,
-    group: IntArray,
+    cols: _Cols,
     layout: Layout,
     white_block: FloatArray,
     start: _Irls,
@@ -157,7 +195,7 @@ def _irls(
             assert Rd is not None
             q = float(x[layout.q])
             settled = abs(q - q_before) < _Q_TOL_NT
-            G = _design(R + q * Rd, Rd, group, layout)
+            G = _design(R + q * Rd, Rd, cols, layout)
         if np.array_equal(new_keep, keep) and settled:
             break
         keep = new_keep
@@ -173,6 +211,7 @@ def _fit(
     period_s: float,
     layout: Layout,
     ctx: Context,
+    cols: _Cols,
 ) -> Fit:
     """Iteratively reweighted linear least squares; covariance by batch means.
 
@@ -186,20 +225,19 @@ def _fit(
     prior = layout.prior_sigma(cfg.bias_prior_nT)
     K = B.shape[0]
     y = (B - R).reshape(-1)
-    group = layout.group_of(blocks.mode)
     white_block = white2[None, :] / blocks.count[:, None]  # (K, 3)
     cluster = np.repeat(cluster_ids(blocks.t_unix, period_s), 3)
     state = _Irls(
         x=np.zeros(layout.p),
         keep=np.ones(K, dtype=bool),
         s2=np.maximum(white2, 1.0),  # correlated error variance per axis, first guess
-        G=_design(R, Rd, group, layout),
+        G=_design(R, Rd, cols, layout),
         iterations=0,
     )
     prior_scale = 1.0
     for attempt in range(2):
         state = _irls(
-            y, R, Rd, group, layout, white_block, state, prior / np.sqrt(prior_scale), clip
+            y, R, Rd, cols, layout, white_block, state, prior / np.sqrt(prior_scale), clip
         )
         x, keep, s2 = state.x, state.keep, state.s2
         var = s2[None, :] + white_block

@@ -10,12 +10,13 @@ them; :func:`EstimationConfig.from_dict` builds the flat configuration the estim
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 from pydantic import (
     BaseModel,
+    BeforeValidator,
     ConfigDict,
     Field,
     ValidatorFunctionWrapHandler,
@@ -36,6 +37,38 @@ REFERENCE_MEANS: tuple[str, ...] = ("zero", "igrf")
 #: external-field term co-estimated by twostep and attitude_ls: none, or a uniform
 #: ring-current field q along the geomagnetic dipole axis (one scalar q per estimate, nT)
 EXTERNAL_FIELDS: tuple[str, ...] = ("none", "ring_current")
+
+#: ``poly_degree`` values: a degree, or ``"auto"`` (chosen by a significance test; docs/methods.md)
+PolyDegree = Literal["auto"] | int
+#: highest degree ``"auto"`` considers, and of ``estimation.poly_degree``
+AUTO_MAX_DEGREE = 3
+
+
+def _degree_validator(highest: int) -> Any:
+    """A ``poly_degree`` check whose error names the field itself (not a union member)."""
+
+    def check(v: Any) -> Any:
+        if v is None or v == "auto":
+            return v
+        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= highest:
+            raise PydanticCustomError(
+                "poly_degree",
+                "poly_degree must be an integer 0-{highest} or 'auto', got {got}",
+                {"highest": highest, "got": repr(v)},
+            )
+        return v
+
+    return BeforeValidator(check)
+
+
+_Degree3 = Annotated[Literal["auto"] | int, _degree_validator(AUTO_MAX_DEGREE)]
+_Degree5 = Annotated[Literal["auto"] | int, _degree_validator(5)]
+#: correction levels of ``estimation.correction`` (docs/configuration.md)
+CORRECTIONS: tuple[str, ...] = ("bias", "bias+regressors", "full")
+#: default minimum standard deviation (in the column's unit) of a regressor over the data before
+#: its coefficients are fitted; below it the regressor is reported invalid, not fitted to noise
+DEFAULT_REGRESSOR_MIN_STD: dict[str, float] = {"temperature": 0.5}
+HK_DEFAULT_MIN_STD = 1e-3
 
 IDENTITY_MOUNT: list[list[float]] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
 GainVector = list[int]
@@ -61,7 +94,8 @@ class OrbitGeometryConfig(_Section):
         | dict[Literal["earth", "sun"], GainVector]
     ) = "physics"
     reference_mean: Literal["zero", "igrf"] = "zero"
-    poly_degree: int = Field(0, ge=0, le=5)
+    #: None: ``estimation.poly_degree`` applies
+    poly_degree: _Degree5 | None = None
     max_geometric_residual_nT: float = Field(50.0, gt=0)
     max_gap_s: float = Field(120.0, gt=0, description="a gap longer than this splits a stretch (s)")
 
@@ -92,6 +126,8 @@ class CompanionConfig(_Section):
     full: bool = False
     #: decimate to at most this sample rate before estimating (Hz); the field varies slowly
     max_rate_Hz: float = Field(0.2, gt=0)
+    #: degree of the bias polynomial Delta(t); None: ``estimation.poly_degree`` applies
+    poly_degree: _Degree3 | None = None
     #: residuals beyond this many robust sigmas get weight 0
     clip_sigma: float = Field(4.0, gt=1)
     external_field: Literal["none", "ring_current"] = Field(
@@ -118,6 +154,10 @@ class TwostepConfig(CompanionConfig):
 class AttitudeLsConfig(CompanionConfig):
     """``attitude_ls``: bias (and D) by least squares with the measured attitude."""
 
+    #: co-estimate a constant time-tag offset dt (s) of the magnetometer against the attitude
+    #: and ephemeris: the sample tagged t was measured at t + dt
+    time_shift: bool = False
+
 
 class EstimationSettings(_Section):
     """The numerical keys of the ``estimation`` object."""
@@ -128,6 +168,17 @@ class EstimationSettings(_Section):
     twostep: TwostepConfig = Field(default_factory=TwostepConfig)
     attitude_ls: AttitudeLsConfig = Field(default_factory=AttitudeLsConfig)
     max_sigma_nT: float = Field(200.0, gt=0)
+    #: degree (0-3) of the bias polynomial Delta(t) of every method, or "auto"; a method's own
+    #: ``poly_degree`` overrides it
+    poly_degree: _Degree3 = 0
+    #: telemetry columns (``temperature``, ``hk_*``) whose coefficients K are estimated
+    regressors: list[str] = Field(default_factory=list)
+    #: minimum std of a regressor over the data (its unit) before it is fitted
+    regressor_min_std: dict[str, float] = Field(default_factory=dict)
+    #: magnetorquer-flagged samples: excluded, or kept when torquer currents are regressors
+    mtq: Literal["exclude", "regress"] = "exclude"
+    #: which determined terms corrected data apply; None: bias+regressors with regressors
+    correction: Literal["bias", "bias+regressors", "full"] | None = None
     #: a-priori 1-sigma bound on each bias component (nT); it regularises directions the data do
     #: not determine, which then come out with sigma ~ this value and are reported invalid
     bias_prior_nT: float = Field(
@@ -141,6 +192,41 @@ class EstimationSettings(_Section):
         ge=0,
         description="1-sigma reference-field error added to field-model-based sigmas (nT)",
     )
+
+    @field_validator("regressors")
+    @classmethod
+    def _regressor_names(cls, v: list[str]) -> list[str]:
+        for name in v:
+            if name != "temperature" and not (name.startswith("hk_") and len(name) > 3):
+                raise ValueError(f"regressor {name!r} must be 'temperature' or an hk_<name> column")
+        if len(set(v)) != len(v):
+            raise ValueError("regressors must not repeat a column")
+        return v
+
+    @field_validator("mtq")
+    @classmethod
+    def _mtq_needs_current(cls, v: str, info: Any) -> str:
+        regs = info.data.get("regressors") or []
+        if v == "regress" and not any(str(r).startswith("hk_mtq") for r in regs):
+            raise ValueError("mtq 'regress' needs an hk_mtq* torquer-current column in regressors")
+        return v
+
+    def degree_for(self, method: str) -> PolyDegree:
+        """The ``poly_degree`` of a method: its own when set, else ``estimation.poly_degree``."""
+        own = getattr(self, method).poly_degree if method in METHODS else None
+        return self.poly_degree if own is None else own
+
+    def min_std_for(self, column: str) -> float:
+        if column in self.regressor_min_std:
+            return float(self.regressor_min_std[column])
+        return DEFAULT_REGRESSOR_MIN_STD.get(column, HK_DEFAULT_MIN_STD)
+
+    @property
+    def correction_level(self) -> str:
+        """``correction``, with its default: bias+regressors when regressors are configured."""
+        if self.correction is not None:
+            return self.correction
+        return "bias+regressors" if self.regressors else "bias"
 
 
 class SensorSettings(_Section):
@@ -200,3 +286,9 @@ class EstimationConfig(SensorSettings, EstimationSettings):
 
     def with_method(self, method: str) -> EstimationConfig:
         return EstimationConfig.model_validate({**self.model_dump(), "method": method})
+
+    def with_degree(self, method: str, degree: int) -> EstimationConfig:
+        """The same configuration with the method's ``poly_degree`` set to ``degree``."""
+        data = self.model_dump()
+        data[method] = {**data[method], "poly_degree": int(degree)}
+        return EstimationConfig.model_validate(data)

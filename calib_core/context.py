@@ -89,6 +89,7 @@ class Context:
         "b_ref_body_nT",
         "b_ref_mag_nT",
         "b_ref_norm_nT",
+        "regressor_values",
     )
 
     def subset(self, index: NDArray[np.intp]) -> Context:
@@ -175,9 +176,35 @@ class Context:
     def usable(self) -> BoolArray:
         """Samples any estimator may use: finite, ephemeris ok, magnetorquer off."""
         ok = self.ephemeris_ok & np.isfinite(self.tm.b_nT).all(axis=1)
-        if self.tm.mtq is not None:
+        if self.tm.mtq is not None and self.config.mtq == "exclude":
             ok &= ~self.tm.mtq
+        if self.config.regressors:
+            ok &= np.isfinite(self.regressor_values).all(axis=1)
         return np.asarray(ok, dtype=bool)
+
+    @cached_property
+    def regressor_values(self) -> FloatArray:
+        """(N, m) the configured regressor columns (``estimation.regressors``), in their units.
+
+        Raises EstimationInputError naming a column that the passes lack (or only some have).
+        """
+        names = self.config.regressors
+        out = np.empty((self.n, len(names)))
+        partial = dict(self.tm.extra.get("partial_columns") or {})  # type: ignore[call-overload]
+        for i, name in enumerate(names):
+            col = self.tm.temperature_C if name == "temperature" else self.tm.hk.get(name)
+            if col is None:
+                where = (
+                    f"{partial[name]} of the passes used lack it"
+                    if name in partial
+                    else "the passes used do not have it"
+                )
+                raise EstimationInputError(
+                    f"regressor column {name!r} (estimation.regressors) is missing: {where}; "
+                    "upload passes with that column or remove it from estimation.regressors"
+                )
+            out[:, i] = col
+        return out
 
     @cached_property
     def noise_nT(self) -> FloatArray:

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from .config import METHODS, EstimationConfig
+from .config import AUTO_MAX_DEGREE, METHODS, EstimationConfig
 from .context import Context, EstimationInputError
 from .result import EstimateResult
 from .telemetry import Telemetry
@@ -38,12 +38,53 @@ _CONSTANT_BIAS = ("twostep", "attitude_ls")
 
 
 def _run(method: str, ctx: Context) -> EstimateResult:
+    """Run a method at its ``poly_degree``; ``"auto"`` runs degrees 0, 1, ... (see
+    :func:`_auto_degree`)."""
+    if ctx.config.degree_for(method) == "auto":
+        return _auto_degree(method, ctx)
     run = _runner(method)
     result = run(ctx)
     if method in _CONSTANT_BIAS:
         from ._drift import with_drift_check
 
         result = with_drift_check(ctx, result, run)
+    return result
+
+
+def _auto_degree(method: str, ctx: Context) -> EstimateResult:
+    """``poly_degree: "auto"``: the lowest degree d that the data do not reject against d + 1.
+
+    The test: a Wald F-test that the three degree-(d + 1) coefficients of the degree-(d + 1)
+    fit are zero, with that fit's covariance (batch means for the companions, window scatter for
+    orbit_geometry), at significance ``AUTO_ALPHA``; degrees up to ``AUTO_MAX_DEGREE``.
+    """
+    from ._model_terms import AUTO_ALPHA
+
+    tested: list[dict[str, Any]] = []
+    chosen: int | None = None
+    fits: dict[int, EstimateResult] = {}
+    for d in range(AUTO_MAX_DEGREE + 1):
+        fits[d] = _run(method, ctx.with_config(ctx.config.with_degree(method, d)))
+        if d == 0:
+            continue
+        test = dict(fits[d].diagnostics.get("degree_test") or {})
+        p_value = test.get("p_value")
+        rejected = p_value is not None and p_value < AUTO_ALPHA
+        tested.append({"degree": d, **test, "significant": bool(rejected)})
+        if not rejected:
+            chosen = d - 1
+            break
+    if chosen is None:
+        chosen = AUTO_MAX_DEGREE
+    result = fits[chosen]
+    if result.poly is not None:
+        result.poly.degree_selection = {
+            "chosen": chosen,
+            "test": f"Wald F-test of the highest-degree coefficients, alpha = {AUTO_ALPHA}",
+            "rule": "lowest degree d whose degree-(d + 1) terms are not significant",
+            "max_degree": AUTO_MAX_DEGREE,
+            "tested": tested,
+        }
     return result
 
 

@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from scipy import stats
 
 from ._lsq import LsqSolution, solve_with_prior
+from ._model_terms import resolved_degree, wald_f_test
 from ._orbit_windows import MODES, Rows, Window, find_windows, rows_from
 from ._ring_current import ring_current_axis_teme
 from .context import Context
@@ -379,6 +380,7 @@ def _estimate_rows(
         kept_rows = rows.subset(keep_mask)
         keep = _solve(kept_rows, basis, ctx, windows, igrf) if len(kept_rows) else None
     order = _model_order_check(keep, basis, ctx, windows, igrf)
+    degree_test = _degree_test(keep, basis)
     extra = np.asarray(order.pop("_extra_sigma"), dtype=np.float64)
     summary = _summarise(keep, full, basis, ctx, igrf, bool(windows), extra)
     diag_rows: dict[str, Any] = {}
@@ -397,6 +399,7 @@ def _estimate_rows(
     return summary, {
         "rows": diag_rows,
         "model_order": order,
+        "degree_test": degree_test,
         "field_proportional_shift_nT": shift,
     }
 
@@ -436,15 +439,26 @@ def _model_order_check(
     }
 
 
+def _degree_test(keep: _Solve | None, basis: _TimeBasis) -> dict[str, Any]:
+    """Wald F-test that the highest-degree coefficients (3 axes) are zero (``"auto"``)."""
+    d = basis.degree
+    if keep is None or d < 1:
+        return wald_f_test(np.zeros(0), np.zeros((0, 0)), np.zeros(0, dtype=np.intp), 1)
+    idx = np.arange(3) * (d + 1) + d
+    dof = max(len(keep.rows) - 3 * (d + 1), 1)
+    return wald_f_test(keep.sol.x, keep.sol.cov, idx, dof)
+
+
 def estimate_orbit_geometry(ctx: Context) -> EstimateResult:
     """Run ``orbit_geometry`` on prepared telemetry (see the module docstring)."""
     cfg = ctx.config
     og = cfg.orbit_geometry
     igrf = og.reference_mean == "igrf"
     gains = og.gain_table
+    degree = resolved_degree(cfg, "orbit_geometry")
     windows = find_windows(ctx)
     rows = rows_from(windows, gains)
-    rows.e, fp_diag = _field_proportional(ctx, windows, rows, og.poly_degree)
+    rows.e, fp_diag = _field_proportional(ctx, windows, rows, degree)
 
     used_windows = [w for i, w in enumerate(windows) if np.any(rows.window == i)]
     if used_windows:
@@ -454,7 +468,7 @@ def estimate_orbit_geometry(ctx: Context) -> EstimateResult:
         valid_from, valid_to = float(ctx.t[0]), float(ctx.t[-1])
     period = _median_window_length(windows)
     basis = _TimeBasis(
-        t0_unix=valid_to, span_s=max(valid_to - valid_from, period, 1.0), degree=og.poly_degree
+        t0_unix=valid_to, span_s=max(valid_to - valid_from, period, 1.0), degree=degree
     )
 
     summary, diag_main = _estimate_rows(rows, windows, ctx, basis)
@@ -467,7 +481,7 @@ def estimate_orbit_geometry(ctx: Context) -> EstimateResult:
     for w in used_windows:
         used_mask[w.sample_index] = True
     used_idx = np.flatnonzero(used_mask)
-    poly = BiasPolynomial(og.poly_degree, summary.coeffs, basis.t0_unix)
+    poly = BiasPolynomial(degree, summary.coeffs, basis.t0_unix)
     result = EstimateResult(
         method="orbit_geometry",
         bias_nT=summary.bias,
@@ -514,7 +528,6 @@ def _per_mode(
 ) -> tuple[dict[str, ModeBias], _AxisSummary]:
     """One bias per mode, and the common bias as their time-weighted mean (the summary is kept
     when no mode has rows)."""
-    og = ctx.config.orbit_geometry
     per_mode: dict[str, ModeBias] = {}
     weights: dict[str, float] = {}
     for mode in MODES:
@@ -527,7 +540,7 @@ def _per_mode(
             bias_nT=s_mode.bias,
             sigma_nT=s_mode.sigma,
             valid_axes=s_mode.valid,
-            poly=BiasPolynomial(og.poly_degree, s_mode.coeffs, basis.t0_unix),
+            poly=BiasPolynomial(basis.degree, s_mode.coeffs, basis.t0_unix),
         )
         weights[mode] = sum(w.end_unix - w.start_unix for w in mwins)
     if per_mode:

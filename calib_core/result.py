@@ -23,6 +23,19 @@ class BiasPolynomial:
     degree: int
     coefficients_nT: NDArray[np.float64]  # (3, degree + 1), nT / s**j
     t0_unix: float
+    #: (3, degree + 1, degree + 1) covariance of each axis's coefficients, (nT / s**j)^2
+    covariance_nT2: NDArray[np.float64] | None = None
+    #: how the degree was chosen (``poly_degree: "auto"``)
+    degree_selection: dict[str, Any] | None = None
+
+    def sigma_at(self, t_unix: ArrayLike) -> NDArray[np.float64]:
+        """1-sigma of Delta(t) per axis (N, 3) from the coefficients' covariance (NaN without)."""
+        dt = np.atleast_1d(np.asarray(t_unix, dtype=np.float64)) - self.t0_unix
+        if self.covariance_nT2 is None:
+            return np.full((dt.size, 3), np.nan)
+        phi = dt[:, None] ** np.arange(self.degree + 1)[None, :]
+        var = np.einsum("nj,ajk,nk->na", phi, self.covariance_nT2, phi)
+        return np.asarray(np.sqrt(np.clip(var, 0.0, None)), dtype=np.float64)
 
     def evaluate(self, t_unix: ArrayLike) -> NDArray[np.float64]:
         """Delta(t) as an (N, 3) array (Horner's rule)."""
@@ -34,13 +47,21 @@ class BiasPolynomial:
         return out
 
     def to_dict(self) -> dict[str, Any]:
-        return {
+        d: dict[str, Any] = {
             "degree": int(self.degree),
             "coefficients_nT": [[float(x) for x in row] for row in self.coefficients_nT],
             "t0": unix_to_iso(self.t0_unix),
             "t0_unix": float(self.t0_unix),
             "time_unit": "s",
         }
+        if self.covariance_nT2 is not None:
+            d["sigma_coefficients_nT"] = [
+                [float(np.sqrt(max(v, 0.0))) for v in np.diag(c)] for c in self.covariance_nT2
+            ]
+            d["covariance_nT2"] = self.covariance_nT2.tolist()
+        if self.degree_selection is not None:
+            d["degree_selection"] = self.degree_selection
+        return d
 
     @staticmethod
     def from_dict(d: dict[str, Any]) -> BiasPolynomial:
@@ -48,7 +69,14 @@ class BiasPolynomial:
 
         t0 = float(d["t0_unix"]) if "t0_unix" in d else iso_to_unix(str(d["t0"]))
         coeffs = np.asarray(d["coefficients_nT"], dtype=np.float64).reshape(3, -1)
-        return BiasPolynomial(degree=int(d["degree"]), coefficients_nT=coeffs, t0_unix=t0)
+        cov = d.get("covariance_nT2")
+        return BiasPolynomial(
+            degree=int(d["degree"]),
+            coefficients_nT=coeffs,
+            t0_unix=t0,
+            covariance_nT2=None if cov is None else np.asarray(cov, dtype=np.float64),
+            degree_selection=d.get("degree_selection"),
+        )
 
     @staticmethod
     def constant(bias_nT: ArrayLike, t0_unix: float) -> BiasPolynomial:
@@ -94,6 +122,14 @@ class EstimateResult:
     residual_rms_nT: float | None = None
     samples_total: int = 0
     diagnostics: dict[str, Any] = field(default_factory=dict)
+    #: contract v2: {column: {coefficients, sigma, valid, reference}} (K in nT per unit)
+    regressors: dict[str, Any] | None = None
+    #: contract v2: {matrix, sigma, valid} of D
+    scale: dict[str, Any] | None = None
+    #: contract v2: {value, sigma, valid} (s)
+    time_shift_s: dict[str, Any] | None = None
+    #: contract v2: {rule: {samples_removed, applied}}
+    selection: dict[str, Any] | None = None
 
     @property
     def epoch_unix(self) -> float:
@@ -156,6 +192,10 @@ class EstimateResult:
             if self.residual_rms_nT is None
             else float(self.residual_rms_nT),
             "config": self.config,
+            "regressors": self.regressors,
+            "scale": self.scale,
+            "time_shift_s": self.time_shift_s,
+            "selection": self.selection,
             "diagnostics": self.diagnostics,
         }
 
@@ -196,6 +236,10 @@ class EstimateResult:
             residual_rms_nT=d.get("residual_rms_nT"),
             samples_total=int(d.get("samples_total", 0)),
             diagnostics=dict(d.get("diagnostics") or {}),
+            regressors=d.get("regressors"),
+            scale=d.get("scale"),
+            time_shift_s=d.get("time_shift_s"),
+            selection=d.get("selection"),
         )
 
 

@@ -2,19 +2,26 @@
 
 TLE -> SGP4 -> IGRF-14 field plus an unmodelled external field, nominal Earth-pointing (EP) and
 Sun-pointing (SP) attitudes with jitter, a mode schedule (all EP, all SP, mixed), a bias profile
-(constant, linear drift, per mode), scale/non-orthogonality errors, white noise, magnetorquer-
-corrupted samples and data gaps.
+(constant, drift polynomial, per mode, temperature and battery-current terms),
+scale/non-orthogonality errors, a magnetometer time-tag shift, white noise, magnetorquer-
+corrupted samples (optionally with their current as a housekeeping column) and data gaps.
 
-Measurement model (magnetometer frame, nT)::
+Measurement model (magnetometer frame, nT), for the sample tagged t::
 
-    B_meas = (I + D) @ mount.T @ A_true @ (B_igrf + B_ext) + b(t, mode) + noise
+    B_meas(t) = (I + D) @ mount.T @ A_true(t + dt) @ (B_igrf + B_ext)(t + dt) + b(t, mode) + noise
+    b(t) = b0 + drift * days + drift2 * days^2 + K_T (T(t) - T_mean) + K_bat I_bat(t)
+           [+ K_mtq I_mtq(t) on magnetorquer samples]
 
 with A_true the true ECI-to-body rotation (nominal attitude times jitter), ``mount`` the
-magnetometer-to-body rotation and D a symmetric scale/non-orthogonality matrix.
+magnetometer-to-body rotation, D a symmetric scale/non-orthogonality matrix, dt the time-tag
+shift (``time_shift_s``), T the sensor temperature (degC, column ``temperature``: a sine of one
+orbital period) and I_bat the battery current (A, column ``hk_battery_A``: a smoothed square
+wave of one orbital period, eclipse-like); days from the start.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -75,6 +82,21 @@ class SimulationSpec:
     schedule: Sequence[ScheduleBlock] = field(default_factory=lambda: schedule_for("earth"))
     bias_nT: ArrayLike = (1000.0, -800.0, 600.0)
     drift_nT_per_day: ArrayLike = (0.0, 0.0, 0.0)
+    #: quadratic drift term: b += drift2 * days^2
+    drift2_nT_per_day2: ArrayLike = (0.0, 0.0, 0.0)
+    #: temperature T = temperature_mean_C + amplitude * sin(orbital phase); column written when
+    #: the amplitude or the coefficient is not zero
+    temperature_amplitude_K: float = 0.0
+    temperature_mean_C: float = 20.0
+    temperature_coeff_nT_per_K: ArrayLike = (0.0, 0.0, 0.0)
+    #: battery current I = amplitude * tanh(3 sin(orbital phase + 1 rad)), column hk_battery_A
+    battery_current_amplitude_A: float = 0.0
+    battery_coeff_nT_per_A: ArrayLike = (0.0, 0.0, 0.0)
+    #: write the magnetorquer current (A, 0 when off) as column hk_mtq_A; its field at the
+    #: sensor is then K_mtq * I with K_mtq = mtq_disturbance_nT per A along a fixed direction
+    mtq_current_column: bool = False
+    #: the sample tagged t is measured at t + time_shift_s (s)
+    time_shift_s: float = 0.0
     #: per-mode bias overrides (mode label -> bias at start), e.g. {"sun": (1150, -700, 650)}
     bias_by_mode_nT: dict[str, ArrayLike] = field(default_factory=dict)
     noise_nT: float = 10.0
@@ -206,6 +228,9 @@ def _truth(
     return {
         "bias_nT": bias0.tolist(),
         "drift_nT_per_day": drift.tolist(),
+        "drift2_nT_per_day2": _vec3(spec.drift2_nT_per_day2, "drift2").tolist(),
+        "regressors": _regressor_truth(spec),
+        "time_shift_s": float(spec.time_shift_s),
         "bias_by_mode_nT": {k: _vec3(b, k).tolist() for k, b in spec.bias_by_mode_nT.items()},
         "bias_at_end_nT": bias_kept[-1].tolist(),
         "start": unix_to_iso(spec.start_unix),
@@ -230,6 +255,73 @@ def _truth(
     }
 
 
+def _regressor_truth(spec: SimulationSpec) -> dict[str, Any]:
+    """The regressor terms of the truth record: column -> coefficients (nT per unit) and the
+    reference value at which the term is zero."""
+    out: dict[str, Any] = {}
+    if _has_temperature(spec):
+        out["temperature"] = {
+            "coefficients_nT_per_unit": _vec3(spec.temperature_coeff_nT_per_K, "K_T").tolist(),
+            "reference": float(spec.temperature_mean_C),
+            "amplitude": float(spec.temperature_amplitude_K),
+        }
+    if spec.battery_current_amplitude_A != 0.0:
+        out["hk_battery_A"] = {
+            "coefficients_nT_per_unit": _vec3(spec.battery_coeff_nT_per_A, "K_bat").tolist(),
+            "reference": 0.0,
+            "amplitude": float(spec.battery_current_amplitude_A),
+        }
+    if spec.mtq_current_column:
+        out["hk_mtq_A"] = {
+            "coefficients_nT_per_unit": (_MTQ_DIRECTION * spec.mtq_disturbance_nT).tolist(),
+            "reference": 0.0,
+        }
+    return out
+
+
+def _has_temperature(spec: SimulationSpec) -> bool:
+    return spec.temperature_amplitude_K != 0.0 or bool(
+        np.any(np.asarray(spec.temperature_coeff_nT_per_K, dtype=np.float64) != 0.0)
+    )
+
+
+def _housekeeping(
+    spec: SimulationSpec, t: FloatArray, period_s: float
+) -> tuple[FloatArray, dict[str, FloatArray], FloatArray | None]:
+    """(N, 3) regressor part of the bias, the hk_* columns, and the temperature column."""
+    phase = 2.0 * np.pi * (t - spec.start_unix) / period_s
+    bias = np.zeros((t.size, 3))
+    temperature = None
+    if _has_temperature(spec):
+        temperature = spec.temperature_mean_C + spec.temperature_amplitude_K * np.sin(phase)
+        k_t = _vec3(spec.temperature_coeff_nT_per_K, "temperature_coeff_nT_per_K")
+        bias += (temperature - spec.temperature_mean_C)[:, None] * k_t
+    hk: dict[str, FloatArray] = {}
+    if spec.battery_current_amplitude_A != 0.0:
+        current = spec.battery_current_amplitude_A * np.tanh(3.0 * np.sin(phase + 1.0))
+        bias += current[:, None] * _vec3(spec.battery_coeff_nT_per_A, "battery_coeff_nT_per_A")
+        hk["hk_battery_A"] = current
+    return bias, hk, temperature
+
+
+def _measured_geometry(
+    spec: SimulationSpec, tle: Tle, t: FloatArray, modes: NDArray[np.str_], jitter: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """(r, v, attitude rows, IGRF and external field in ECI) at the true measurement times
+    t + time_shift_s; the jitter rotation is that of the tagged sample (jitter varies slowly
+    against dt)."""
+    tm = t + spec.time_shift_s
+    r, v, ok = propagate([tle], tm)
+    if not bool(np.all(ok)):
+        raise ValueError("SGP4 failed for part of the simulated interval (orbit decayed?)")
+    rows = lvlh_rows(r, v)  # EP attitude: body axes (rows) in ECI
+    sp = modes == "sun"
+    if np.any(sp):
+        rows[sp] = sun_pointing_rows(r[sp], v[sp], sun_unit_teme(tm[sp]))
+    rows = np.einsum("nij,njk->nik", jitter, rows)
+    return r, v, rows, igrf_teme(r, tm), external_field_teme(r, tm, spec.external_nT)
+
+
 def simulate(spec: SimulationSpec) -> Simulation:
     """Simulate one stretch of telemetry with known truth (see the module docstring)."""
     rng = np.random.default_rng(spec.seed)
@@ -239,58 +331,58 @@ def simulate(spec: SimulationSpec) -> Simulation:
     drift = _vec3(spec.drift_nT_per_day, "drift_nT_per_day")
     if spec.step_s <= 0 or spec.hours <= 0:
         raise ValueError("hours and step_s must be > 0")
-
     tle = _orbit_tle(spec)
-
     n = max(int(np.floor(spec.hours * 3600.0 / spec.step_s + 1e-9)), 1)  # [start, end)
     t = spec.start_unix + np.arange(n, dtype=np.float64) * spec.step_s
-    r, v, ok = propagate([tle], t)
-    if not bool(np.all(ok)):
-        raise ValueError("SGP4 failed for part of the simulated interval (orbit decayed?)")
     modes = _mode_per_sample(t - spec.start_unix, spec.schedule)
-    s_hat = sun_unit_teme(t)
-
-    rows = lvlh_rows(r, v)  # EP attitude: body axes (rows) in ECI
-    sp = modes == "sun"
-    if np.any(sp):
-        rows[sp] = sun_pointing_rows(r[sp], v[sp], s_hat[sp])
+    jitter = np.broadcast_to(np.eye(3), (n, 3, 3))
     if spec.jitter_deg > 0:
         angles = rng.normal(0.0, spec.jitter_deg * DEG_TO_RAD, size=(n, 3))
-        rows = np.einsum("nij,njk->nik", small_rotation_rows(angles), rows)
-
-    b_igrf_eci = igrf_teme(r, t)
-    b_ext_eci = external_field_teme(r, t, spec.external_nT)
-    to_mag = np.einsum("ji,njk->nik", mount, rows)  # mount.T @ rows: ECI -> magnetometer
+        jitter = small_rotation_rows(angles)
+    tagged = dataclasses.replace(spec, time_shift_s=0.0)
+    r, v, rows, b_igrf_eci, b_ext_eci = _measured_geometry(tagged, tle, t, modes, jitter)
+    rows_meas = rows
+    if spec.time_shift_s != 0.0:
+        _, _, rows_meas, b_igrf_eci, b_ext_eci = _measured_geometry(spec, tle, t, modes, jitter)
+    to_mag = np.einsum("ji,njk->nik", mount, rows_meas)  # mount.T @ rows: ECI -> magnetometer
     field_igrf_mag = matvec(to_mag, b_igrf_eci)
     field_true_mag = field_igrf_mag + matvec(to_mag, b_ext_eci)
 
     days = (t - spec.start_unix) / SECONDS_PER_DAY
-    bias = bias0[None, :] + days[:, None] * drift[None, :]
+    drift_part = days[:, None] * drift + days[:, None] ** 2 * _vec3(spec.drift2_nT_per_day2, "d2")
+    bias = bias0[None, :] + drift_part
     for label, b_mode in spec.bias_by_mode_nT.items():
         sel = modes == label
-        bias[sel] = _vec3(b_mode, f"bias_by_mode_nT[{label}]") + days[sel, None] * drift
+        bias[sel] = _vec3(b_mode, f"bias_by_mode_nT[{label}]") + drift_part[sel]
+    reg_bias, hk, temperature = _housekeeping(spec, t, tle.period_s)
+    bias = bias + reg_bias
 
     meas = field_true_mag @ (np.eye(3) + d_matrix).T + bias
     meas = meas + rng.normal(0.0, spec.noise_nT, size=(n, 3))
 
     mtq = rng.random(n) < spec.mtq_fraction
+    current = np.zeros(n)
     if np.any(mtq):
         # a magnetorquer's residual field at the sensor: a fixed direction in the sensor frame
-        # (coil geometry), of varying strength (the commanded dipole)
-        k = int(mtq.sum())
-        meas[mtq] += _MTQ_DIRECTION * spec.mtq_disturbance_nT * rng.uniform(0.5, 1.0, size=(k, 1))
+        # (coil geometry), of varying strength (the commanded dipole; current 0.5-1 A)
+        current[mtq] = rng.uniform(0.5, 1.0, size=int(mtq.sum()))
+        meas[mtq] += _MTQ_DIRECTION * spec.mtq_disturbance_nT * current[mtq, None]
+    if spec.mtq_current_column:
+        hk["hk_mtq_A"] = current
+        bias = bias + current[:, None] * _MTQ_DIRECTION * spec.mtq_disturbance_nT
 
     keep = _gap_mask(n, spec.step_s, spec.gap_fraction, rng)
-    quat = rows_to_quat_wxyz(np.transpose(rows, (0, 2, 1)))  # body -> ECI
-    meas = np.round(meas, 3)
+    quat = rows_to_quat_wxyz(np.transpose(rows, (0, 2, 1)))  # body -> ECI, as tagged
     tm = Telemetry(
         time_unix=t[keep],
-        b_nT=meas[keep],
+        b_nT=np.round(meas, 3)[keep],
         mode=modes[keep],
         quat_wxyz=quat[keep],
         r_km=r[keep],
         v_km_s=v[keep],
         mtq=mtq[keep],
+        temperature_C=None if temperature is None else temperature[keep],
+        hk={k: col[keep] for k, col in hk.items()},
     )
     truth = _truth(spec, tle, (bias0, drift, d_matrix, mount), bias[keep], t[keep])
     return Simulation(
@@ -312,4 +404,6 @@ def true_bias_at(truth: dict[str, Any], t_unix: float, mode: str | None = None) 
     if mode is not None and mode in truth.get("bias_by_mode_nT", {}):
         b = np.asarray(truth["bias_by_mode_nT"][mode], dtype=np.float64)
     drift = np.asarray(truth["drift_nT_per_day"], dtype=np.float64)
-    return np.asarray(b + drift * (t_unix - start) / SECONDS_PER_DAY, dtype=np.float64)
+    drift2 = np.asarray(truth.get("drift2_nT_per_day2", (0.0, 0.0, 0.0)), dtype=np.float64)
+    days = (t_unix - start) / SECONDS_PER_DAY
+    return np.asarray(b + drift * days + drift2 * days**2, dtype=np.float64)

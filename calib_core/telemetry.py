@@ -10,6 +10,8 @@ Conventions (docs/methods.md, "Units, frames and conventions"):
 - ``r_km`` / ``v_km_s``: optional (N, 3) ECI (TEME) position and velocity.
 - ``mtq``: optional (N,) bool, magnetorquer active (sample kept but never used to estimate).
 - ``temperature_C``: optional (N,) sensor temperature, degC.
+- ``hk``: optional housekeeping columns ``hk_<name>`` -> (N,) float, units in the name
+  (``hk_mtq_x_A``: ampere); regressors when configured.
 """
 
 from __future__ import annotations
@@ -29,6 +31,8 @@ REQUIRED_COLUMNS: tuple[str, ...] = ("time", "bx", "by", "bz", "mode")
 QUATERNION_COLUMNS: tuple[str, ...] = ("qw", "qx", "qy", "qz")
 EPHEMERIS_COLUMNS: tuple[str, ...] = ("x", "y", "z", "vx", "vy", "vz")
 OPTIONAL_SCALAR_COLUMNS: tuple[str, ...] = ("mtq", "temperature")
+#: prefix of the housekeeping columns (any number of them)
+HK_PREFIX = "hk_"
 ALL_COLUMNS: tuple[str, ...] = (
     REQUIRED_COLUMNS + QUATERNION_COLUMNS + EPHEMERIS_COLUMNS + OPTIONAL_SCALAR_COLUMNS
 )
@@ -46,6 +50,7 @@ class Telemetry:
     v_km_s: FloatArray | None = None
     mtq: BoolArray | None = None
     temperature_C: FloatArray | None = None
+    hk: dict[str, FloatArray] = field(default_factory=dict)
     extra: dict[str, object] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -78,6 +83,14 @@ class Telemetry:
             self.temperature_C = np.ascontiguousarray(self.temperature_C, dtype=np.float64)
             if self.temperature_C.shape != (n,):
                 raise ValueError(f"temperature_C must have shape ({n},)")
+        hk: dict[str, FloatArray] = {}
+        for name, col in self.hk.items():
+            if not name.startswith(HK_PREFIX) or len(name) <= len(HK_PREFIX):
+                raise ValueError(f"housekeeping column {name!r} must be named hk_<name>")
+            hk[name] = np.ascontiguousarray(col, dtype=np.float64)
+            if hk[name].shape != (n,):
+                raise ValueError(f"{name} must have shape ({n},)")
+        self.hk = hk
 
     def __len__(self) -> int:
         return int(self.time_unix.shape[0])
@@ -109,6 +122,8 @@ class Telemetry:
             v_km_s=pick(self.v_km_s),  # type: ignore[arg-type]
             mtq=pick(self.mtq),  # type: ignore[arg-type]
             temperature_C=pick(self.temperature_C),  # type: ignore[arg-type]
+            hk={k: v[index] for k, v in self.hk.items()},
+            extra=dict(self.extra),
         )
 
     @staticmethod
@@ -139,15 +154,23 @@ class Telemetry:
             v_km_s=cat("v_km_s"),  # type: ignore[arg-type]
             mtq=cat("mtq"),  # type: ignore[arg-type]
             temperature_C=cat("temperature_C"),  # type: ignore[arg-type]
+            hk=_common_hk(ordered),
         )
+        partial = _partial_columns(ordered)
+        if partial:
+            out.extra["partial_columns"] = partial
         if len(out) > 1 and not bool(np.all(np.diff(out.time_unix) > 0)):
             raise ValueError("passes overlap in time: times are not strictly increasing")
         return out
 
     def equals(self, other: Telemetry) -> bool:
         """Bit-for-bit equality of every column (NaN-safe, dtype-sensitive)."""
+        if sorted(self.hk) != sorted(other.hk):
+            return False
+        if any(self.hk[k].tobytes() != other.hk[k].tobytes() for k in self.hk):
+            return False
         for f in fields(self):
-            if f.name == "extra":
+            if f.name in ("extra", "hk"):
                 continue
             a, b = getattr(self, f.name), getattr(other, f.name)
             if (a is None) != (b is None):
@@ -162,3 +185,23 @@ class Telemetry:
             elif a.tobytes() != b.tobytes():
                 return False
         return True
+
+
+def _common_hk(parts: Sequence[Telemetry]) -> dict[str, FloatArray]:
+    """Housekeeping columns every part has, concatenated."""
+    names = set(parts[0].hk).intersection(*(set(p.hk) for p in parts[1:]))
+    return {k: np.concatenate([p.hk[k] for p in parts]) for k in sorted(names)}
+
+
+def _partial_columns(parts: Sequence[Telemetry]) -> dict[str, int]:
+    """Optional columns (temperature, hk_*) some parts have and others lack: name -> number of
+    parts without it (such a column is dropped from the concatenation)."""
+    out: dict[str, int] = {}
+    temp = sum(p.temperature_C is None for p in parts)
+    if 0 < temp < len(parts):
+        out["temperature"] = temp
+    for name in sorted(set().union(*(set(p.hk) for p in parts))):
+        missing = sum(name not in p.hk for p in parts)
+        if missing:
+            out[name] = missing
+    return out

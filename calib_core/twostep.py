@@ -26,6 +26,7 @@ from ._blocks import Blocks, cluster_ids, make_blocks, orbit_period_s
 from ._companion import Fit, Layout, d_matrix, empty_fit, robust_keep, with_model_check
 from ._covariance import batch_covariance, prior_scale_for
 from ._lsq import solve_with_prior
+from ._model_terms import bias_at_blocks, bias_design, degree_test, make_terms, resolved_degree
 from ._ring_current import RING_CURRENT_PRIOR_NT, ring_current_axis_by_sample
 from .context import Context
 from .result import EstimateResult
@@ -64,19 +65,23 @@ def _centre(a: FloatArray, group: IntArray, w: FloatArray, n_groups: int) -> Flo
 
 
 def _linear_step(
-    B: FloatArray,
-    target: FloatArray,
-    Hd: FloatArray | None,
+    data: _Data,
     w: FloatArray,
     group: IntArray,
     layout: Layout,
     bias_prior_nT: float,
 ) -> FloatArray:
-    """Centred linear estimate -> initial (b per group, D terms, q)."""
+    """Centred linear estimate -> initial (b per group, drift and regressor terms, D terms, q).
+
+    The drift and regressor terms enter as 2 B . c u (the square of the varying bias, small
+    against |B|^2, is left to the Gauss-Newton steps)."""
+    B, target, Hd = data.B, data.target, data.Hd
     k = len(layout.groups)
+    nb = layout.n_bias_terms
     z = np.einsum("ki,ki->k", B, B) - target
-    cols = [_group_design(B, group, layout, np.full(B.shape[0], 2.0))]
-    prior = [np.full(3 * k, bias_prior_nT)]
+    varying = (2.0 * B[:, None, :] * data.basis[:, :, None]).reshape(B.shape[0], -1)
+    cols = [_group_design(B, group, layout, np.full(B.shape[0], 2.0)), varying]
+    prior = [np.full(nb, bias_prior_nT)]
     if layout.full:
         cols.append(-_quadratic_features(B))
         prior.append(np.full(6, 0.2))  # E = 2 D + D^2
@@ -90,31 +95,32 @@ def _linear_step(
     zc = _centre(z, group, w, k)
     sol = solve_with_prior(Gc, zc, w, np.concatenate(prior))
     x = np.zeros(layout.p)
-    c = sol.x[: 3 * k].reshape(k, 3)
+    c = sol.x[:nb].reshape(-1, 3)
     if layout.full:
-        E = d_matrix(sol.x[3 * k :])
+        E = d_matrix(sol.x[nb : nb + 6])
         evals, evecs = np.linalg.eigh(np.eye(3) + E)
         if np.all(evals > 0.25):
             inv_sqrt = (evecs / np.sqrt(evals)) @ evecs.T  # (I + E)^-1/2 = I + D
             D = inv_sqrt - np.eye(3)
             x[layout.d] = [D[0, 0], D[1, 1], D[2, 2], D[0, 1], D[0, 2], D[1, 2]]
             c = c @ (inv_sqrt @ inv_sqrt).T  # b = (I + E)^-1 c
-    x[: 3 * k] = c.reshape(-1)
+    x[:nb] = c.reshape(-1)
     if layout.external:
         x[layout.q] = sol.x[-1]
     return x
 
 
 def _model(
-    x: FloatArray, B: FloatArray, Hd: FloatArray | None, group: IntArray, layout: Layout
+    x: FloatArray, data: _Data, group: IntArray, layout: Layout
 ) -> tuple[FloatArray, FloatArray]:
-    """f_k = |(I + D)^-1 (B_k - b_g)|^2 - (2 q H_k.d + q^2) and its Jacobian (K, p).
+    """f_k = |(I + D)^-1 (B_k - b_k)|^2 - (2 q H_k.d + q^2) and its Jacobian (K, p).
 
-    The residual against the target |H_k|^2 (block means; d is a unit vector) is then that of
+    b_k is block k's bias (its group's offset plus the drift and regressor terms). The residual
+    against the target |H_k|^2 (block means; d is a unit vector) is then that of
     ``|(I + D)^-1 (B - b)|^2 = |H + q d|^2``.
     """
-    k = len(layout.groups)
-    b = x[: 3 * k].reshape(k, 3)[group]
+    B, Hd = data.B, data.Hd
+    b = bias_at_blocks(x, layout, group, data.basis)
     if layout.full:
         M = np.eye(3) + d_matrix(x[layout.d])
         Minv = np.linalg.inv(M)
@@ -125,7 +131,9 @@ def _model(
         v = u
     f = np.einsum("ki,ki->k", u, u)
     J = np.zeros((B.shape[0], layout.p))
-    J[:, : 3 * k] = _group_design(v, group, layout, np.full(B.shape[0], -2.0))
+    J[:, : layout.n_bias_terms] = -2.0 * np.einsum(
+        "ki,kip->kp", v, bias_design(layout, group, data.basis)
+    )
     if layout.full:
         J[:, layout.d] = -2.0 * np.stack(
             [
@@ -166,6 +174,7 @@ class _Data:
     white2: float  # white-noise variance per sample, per axis, nT^2
     period_s: float
     Hd: FloatArray | None  # (K,) mean B_IGRF . d (d the dipole axis), nT; None without q
+    basis: FloatArray  # (K, c) drift and regressor basis (:class:`calib_core._model_terms.Terms`)
 
 
 def estimate_twostep(ctx: Context) -> EstimateResult:
@@ -176,12 +185,16 @@ def estimate_twostep(ctx: Context) -> EstimateResult:
     candidate = ctx.usable & np.isfinite(ref)
     blocks = make_blocks(ctx.t, ctx.tm.mode, candidate, tc.max_rate_Hz)
     external = tc.external_field == "ring_current"
-    layout = Layout.for_blocks(blocks, cfg.per_mode, tc.full, external)
+    terms = make_terms(ctx, blocks, resolved_degree(cfg, "twostep"))
+    layout = Layout.for_blocks(
+        blocks, cfg.per_mode, tc.full, external, terms.degree, len(terms.names)
+    )
     period = orbit_period_s(ctx.r_km, ctx.v_km_s, blocks.index)
     if len(blocks) < 2:
         prior = layout.prior_sigma(cfg.bias_prior_nT)
         reason = "no usable samples (finite, with ephemeris, magnetorquer off)"
-        return assemble_result(ctx, empty_fit("twostep", blocks, layout, period, prior, reason))
+        fit0 = empty_fit("twostep", blocks, layout, period, prior, reason)
+        return assemble_result(ctx, fit0, terms)
 
     noise = ctx.noise_nT
     white2 = float(np.mean(noise**2)) if np.all(np.isfinite(noise)) else 0.0
@@ -200,11 +213,13 @@ def estimate_twostep(ctx: Context) -> EstimateResult:
         white2=white2,
         period_s=period,
         Hd=Hd,
+        basis=terms.basis,
     )
     fit = _fit(data, layout, ctx)
     if not layout.full:
         fit = with_model_check(fit, _fit(data, layout.with_full(), ctx))
-    return assemble_result(ctx, fit)
+    fit.diagnostics["degree_test"] = degree_test(fit, terms)
+    return assemble_result(ctx, fit, terms)
 
 
 def _gauss_newton(
@@ -217,9 +232,9 @@ def _gauss_newton(
     clip: float,
 ) -> tuple[FloatArray, BoolArray, int, bool]:
     """Robust Gauss-Newton from ``x``: (solution, blocks kept, iterations, converged)."""
-    B, H2, target, white_block = data.B, data.H2, data.target, data.white_block
+    H2, target, white_block = data.H2, data.target, data.white_block
     for iterations in range(1, _GN_MAX_ITER + 1):
-        f, J = _model(x, B, data.Hd, group, layout)
+        f, J = _model(x, data, group, layout)
         r = target - f
         s_c2 = _correlated_variance(r[keep], H2[keep], white_block[keep], layout.p)
         var = 4.0 * H2 * (s_c2 + white_block)
@@ -228,7 +243,7 @@ def _gauss_newton(
         scale = float(np.sum(w * r * r) / max(int(new_keep.sum()) - layout.p, 1))
         step = solve_with_prior(J, r, w / (scale if scale > 0 else 1.0), prior, prior_mean=-x).x
         x = x + step
-        small_b = float(np.max(np.abs(step[: 3 * len(layout.groups)]))) < _GN_TOL_NT
+        small_b = float(np.max(np.abs(step[: layout.n_bias_terms]))) < _GN_TOL_NT
         small_d = not layout.full or float(np.max(np.abs(step[layout.d]))) < 1e-9
         small_d &= not layout.external or abs(float(step[layout.q])) < _GN_TOL_NT
         stable = bool(np.array_equal(new_keep, keep))
@@ -257,14 +272,14 @@ def _fit(data: _Data, layout: Layout, ctx: Context) -> Fit:
     # start: equal correlated and white error; then the variance model from the residuals
     s_c2 = data.white2 if data.white2 > 0 else 1.0
     w = 1.0 / (4.0 * H2 * (s_c2 + white_block))
-    x = _linear_step(B, target, data.Hd, w, group, layout, cfg.bias_prior_nT)
+    x = _linear_step(data, w, group, layout, cfg.bias_prior_nT)
     keep = np.ones(K, dtype=bool)
     prior_scale = 1.0
     for attempt in range(2):
         x, keep, iterations, converged = _gauss_newton(
             data, layout, group, x, keep, prior / np.sqrt(prior_scale), clip
         )
-        f, J = _model(x, B, data.Hd, group, layout)
+        f, J = _model(x, data, group, layout)
         r = target - f
         s_c2 = _correlated_variance(r[keep], H2[keep], white_block[keep], layout.p)
         w = 1.0 / (4.0 * H2 * (s_c2 + white_block))

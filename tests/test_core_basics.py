@@ -68,7 +68,10 @@ def test_config_defaults_match_interfaces() -> None:
     assert cfg.method == "orbit_geometry"
     assert cfg.orbit_geometry.gains == "physics"
     assert cfg.orbit_geometry.reference_mean == "zero"
-    assert cfg.orbit_geometry.poly_degree == 0
+    assert cfg.orbit_geometry.poly_degree is None  # estimation.poly_degree applies
+    assert cfg.poly_degree == 0 and cfg.degree_for("orbit_geometry") == 0
+    assert cfg.regressors == [] and cfg.correction_level == "bias"
+    assert cfg.attitude_ls.time_shift is False
     assert cfg.orbit_geometry.max_geometric_residual_nT == 50
     assert cfg.max_sigma_nT == 200
     claims = GAIN_PRESETS["patent-claims"]

@@ -64,7 +64,7 @@ def test_too_little_data_skips_the_check() -> None:
     res = estimate(tm, [sim.tle], EstimationConfig.from_dict({}), method="twostep")
     check = res.diagnostics["drift_check"]
     assert check == {
-        "test": "first half vs second half of the usable samples",
+        "test": "first half vs second half of the usable samples, Delta compared at the cut",
         "checked": False,
         "reason": "too few usable samples",
     }

@@ -132,7 +132,7 @@ def test_defaults_and_configuration_merge(
     og = job["config"]["estimation"]["orbit_geometry"]
     assert og["poly_degree"] == 1 and og["reference_mean"] == "zero"  # merged over the stored
     stored = client.get(f"/api/v1/spacecraft/{sc}", headers=viewer).json()["config"]
-    assert stored["estimation"]["orbit_geometry"]["poly_degree"] == 0  # unchanged
+    assert stored["estimation"]["orbit_geometry"]["poly_degree"] is None  # unchanged
 
     listed = client.get("/api/v1/jobs", params={"spacecraft_id": sc}, headers=viewer)
     assert listed.headers["X-Total-Count"] == "2"
