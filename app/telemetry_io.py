@@ -206,6 +206,10 @@ _ISO_RE = re.compile(
 )
 
 
+#: housekeeping columns (telemetry.md): hk_<name>, float, units in the name
+_HK_NAME = re.compile(r"hk_[A-Za-z0-9_]+", re.ASCII)
+
+
 def _check_columns(names: Sequence[str], line: int | None) -> None:
     """Duplicate, unknown, missing and partial-group columns (telemetry.md, "Columns")."""
     seen: set[str] = set()
@@ -216,7 +220,7 @@ def _check_columns(names: Sequence[str], line: int | None) -> None:
             line=line,
             column=",".join(dict.fromkeys(dups)),
         )
-    unknown = [n for n in names if n not in ALL_COLUMNS]
+    unknown = [n for n in names if n not in ALL_COLUMNS and not _HK_NAME.fullmatch(n)]
     if unknown:
         s = "s" if len(unknown) > 1 else ""
         raise PassValidationError(
@@ -628,7 +632,7 @@ def _build_checked(
     def nonfinite(a: NDArray[np.float64]) -> Callable[[int], str]:
         return lambda i: "NaN is not allowed" if np.isnan(a[i]) else "infinite value"
 
-    for name in ALL_COLUMNS:
+    for name in (*ALL_COLUMNS, *sorted(k for k in cols if _HK_NAME.fullmatch(k))):
         if name in cols:
             add(0, ~np.isfinite(cols[name]), name, nonfinite(cols[name]))
     if "mtq" in cols:
@@ -713,6 +717,7 @@ def _build_checked(
         v_km_s=v,
         mtq=(cols["mtq"] != 0) if "mtq" in cols else None,
         temperature_C=cols.get("temperature"),
+        hk={k: c for k, c in cols.items() if _HK_NAME.fullmatch(k)},
     )
 
 
@@ -1449,6 +1454,9 @@ def write_pass_csv(tm: Telemetry, *, time_format: Literal["iso", "unix"] = "iso"
     if tm.temperature_C is not None:
         names.append("temperature")
         floats["temperature"] = tm.temperature_C
+    for k in sorted(tm.hk):
+        names.append(k)
+        floats[k] = tm.hk[k]
     head = (",".join(names) + "\n").encode()
     if n == 0:
         return head

@@ -35,6 +35,7 @@ from .simulate import (
 from .telemetry import (
     ALL_COLUMNS,
     EPHEMERIS_COLUMNS,
+    HK_PREFIX,
     OPTIONAL_SCALAR_COLUMNS,
     QUATERNION_COLUMNS,
     REQUIRED_COLUMNS,
@@ -47,6 +48,7 @@ __all__ = [
     "ALL_COLUMNS",
     "EPHEMERIS_COLUMNS",
     "GAIN_PRESETS",
+    "HK_PREFIX",
     "METHODS",
     "OPTIONAL_SCALAR_COLUMNS",
     "QUATERNION_COLUMNS",

@@ -237,3 +237,17 @@ def test_content_hash_definition_and_sensitivity() -> None:
     z = Telemetry(time_unix=np.array([T0]), b_nT=np.zeros((1, 3)), mode=np.array(["e"]))
     nz = Telemetry(time_unix=np.array([T0]), b_nT=-np.zeros((1, 3)), mode=np.array(["e"]))
     assert content_hash(z) != content_hash(nz)  # -0.0 is different data
+
+
+def test_housekeeping_columns_round_trip_and_version_1_still_loads() -> None:
+    rng = np.random.default_rng(11)
+    tm = _telemetry(rng, 500)
+    tm.hk = {"hk_mtq_x_A": rng.normal(size=500), "hk_battery_A": np.round(rng.normal(size=500), 3)}
+    out = decode_telemetry(encode_telemetry(tm))
+    assert out.equals(tm) and sorted(out.hk) == ["hk_battery_A", "hk_mtq_x_A"]
+    assert content_hash(out) == content_hash(tm)
+    plain = _telemetry(rng, 200)
+    v2 = encode_telemetry(plain)
+    assert v2[4] == 2
+    v1 = v2[:4] + bytes([1]) + v2[5:]  # the layout is unchanged for passes without hk_*
+    assert decode_telemetry(v1).equals(plain)

@@ -191,3 +191,29 @@ def test_scale_is_reported_with_validity() -> None:
     truth = np.diag([0.01, -0.005, 0.008])
     assert valid.all()
     assert np.all(np.abs(D - truth) <= 3.0 * sig + 2e-4)
+
+
+def test_housekeeping_columns_parse_from_csv_and_json() -> None:
+    import json
+
+    from app.telemetry_io import parse_pass, write_pass_csv
+    from calib_core import Telemetry
+
+    tm = Telemetry(
+        time_unix=np.arange(5.0) * 10 + START,
+        b_nT=np.full((5, 3), 100.0),
+        mode=np.array(["earth"] * 5),
+        hk={"hk_mtq_x_A": np.arange(5) * 0.1},
+    )
+    csv_back = parse_pass(write_pass_csv(tm), "text/csv")
+    assert np.array_equal(csv_back.hk["hk_mtq_x_A"], tm.hk["hk_mtq_x_A"])
+    body = {
+        "time": tm.time_unix.tolist(),
+        "bx": [100.0] * 5,
+        "by": [100.0] * 5,
+        "bz": [100.0] * 5,
+        "mode": ["earth"] * 5,
+        "hk_battery_A": [1.0, 2.0, 3.0, 4.0, 5.0],
+    }
+    js = parse_pass(json.dumps(body).encode(), "application/json")
+    assert js.hk["hk_battery_A"].tolist() == [1.0, 2.0, 3.0, 4.0, 5.0]

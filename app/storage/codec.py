@@ -5,13 +5,15 @@
 not stored). ``content_hash`` is a sha256 over a canonical serialisation of the columns, so the
 same samples give the same hash whatever the upload format was.
 
-Byte format, version 1 (all integers little-endian)::
+Byte format, version 2 (all integers little-endian; version 1 is the same without ``hk_*``
+columns and is still read)::
 
     header     magic "MBTC" | u8 version = 1 | u8 flags = 0 | u16 ncols | u64 nrows
                | u32 directory bytes
     directory  ncols entries, in payload order:
                u8 name length | name (ASCII: time bx by bz mode qw qx qy qz x y z vx vy vz mtq
-               temperature) | u8 codec | u8 decimals | u8 order | u8 planes | u32 aux
+               temperature, then the hk_<name> columns sorted by name) | u8 codec | u8 decimals
+               | u8 order | u8 planes | u32 aux
                | u64 raw bytes | u64 stored bytes | order x u64 heads
     payloads   one zstandard frame (with content checksum) per column, ``stored bytes`` each
 
@@ -46,7 +48,7 @@ import numpy as np
 import zstandard
 from numpy.typing import NDArray
 
-from calib_core import ALL_COLUMNS, EPHEMERIS_COLUMNS, QUATERNION_COLUMNS, Telemetry
+from calib_core import ALL_COLUMNS, EPHEMERIS_COLUMNS, HK_PREFIX, QUATERNION_COLUMNS, Telemetry
 
 __all__ = [
     "FORMAT_VERSION",
@@ -58,7 +60,9 @@ __all__ = [
 ]
 
 MAGIC = b"MBTC"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: versions this module reads
+_READABLE_VERSIONS = (1, 2)
 _HEADER = struct.Struct("<4sBBHQI")
 _ENTRY = struct.Struct("<BBBBIQQ")
 _BITS, _DECIMAL, _MODE_RLE, _BOOL = 1, 2, 3, 4
@@ -89,7 +93,9 @@ def _columns(tm: Telemetry) -> dict[str, NDArray[Any]]:
         out["mtq"] = tm.mtq
     if tm.temperature_C is not None:
         out["temperature"] = tm.temperature_C
-    return {c: np.ascontiguousarray(out[c]) for c in ALL_COLUMNS if c in out}
+    ordered = {c: np.ascontiguousarray(out[c]) for c in ALL_COLUMNS if c in out}
+    ordered.update({k: np.ascontiguousarray(tm.hk[k]) for k in sorted(tm.hk)})
+    return ordered
 
 
 def _telemetry(cols: dict[str, NDArray[Any]], n: int) -> Telemetry:
@@ -109,6 +115,7 @@ def _telemetry(cols: dict[str, NDArray[Any]], n: int) -> Telemetry:
         v_km_s=stack(EPHEMERIS_COLUMNS[3:]),
         mtq=cols.get("mtq"),
         temperature_C=cols.get("temperature"),
+        hk={k: v for k, v in cols.items() if k.startswith(HK_PREFIX)},
     )
 
 
@@ -325,7 +332,7 @@ def _read_directory(blob: bytes) -> tuple[int, list[dict[str, Any]], int]:
     magic, version, _flags, ncols, n, dir_len = _HEADER.unpack_from(blob, 0)
     if magic != MAGIC:
         raise ValueError("not a magbias sample blob (bad magic)")
-    if version != FORMAT_VERSION:
+    if version not in _READABLE_VERSIONS:
         raise ValueError(f"unsupported sample blob version {version} (this is {FORMAT_VERSION})")
     pos = _HEADER.size
     end = pos + dir_len
