@@ -44,6 +44,7 @@ from .simulate import (
 from .telemetry import (
     ALL_COLUMNS,
     EPHEMERIS_COLUMNS,
+    HK_PREFIX,
     OPTIONAL_SCALAR_COLUMNS,
     QUATERNION_COLUMNS,
     REQUIRED_COLUMNS,
@@ -63,6 +64,7 @@ __all__ = [
     "ALL_COLUMNS",
     "EPHEMERIS_COLUMNS",
     "GAIN_PRESETS",
+    "HK_PREFIX",
     "METHODS",
     "OPTIONAL_SCALAR_COLUMNS",
     "QUATERNION_COLUMNS",

@@ -6,6 +6,7 @@ the smallest failing row over all rules is reported, ties going to the earlier r
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -25,6 +26,15 @@ from calib_core import (
 
 from .errors import CellError, PassTooLarge, PassValidationError, show
 from .times import T_MAX_UNIX, T_MIN_UNIX
+
+#: housekeeping columns (telemetry.md): ``hk_<name>``, float, units in the name
+HK_NAME = re.compile(r"hk_[A-Za-z0-9_]+", re.ASCII)
+
+
+def is_known_column(name: str) -> bool:
+    """A column of the upload format: one of ALL_COLUMNS or a housekeeping ``hk_<name>``."""
+    return name in ALL_COLUMNS or HK_NAME.fullmatch(name) is not None
+
 
 #: Longest accepted ``mode`` label (characters).
 MAX_MODE_LABEL = 64
@@ -59,7 +69,7 @@ def check_columns(names: Sequence[str], line: int | None) -> None:
             line=line,
             column=",".join(dict.fromkeys(dups)),
         )
-    unknown = [n for n in names if n not in ALL_COLUMNS]
+    unknown = [n for n in names if not is_known_column(n)]
     if unknown:
         s = "s" if len(unknown) > 1 else ""
         raise PassValidationError(
@@ -188,6 +198,7 @@ def build(cols: dict[str, NDArray[np.float64]], mode: Mode, opts: Options, n: in
             v_km_s=v,
             mtq=(cols["mtq"] != 0) if "mtq" in cols else None,
             temperature_C=cols.get("temperature"),
+            hk={k: c for k, c in cols.items() if HK_NAME.fullmatch(k)},
         )
 
 
@@ -216,7 +227,7 @@ def _nonfinite(a: NDArray[np.float64]) -> Callable[[int], str]:
 
 def _cell_rules(found: _Findings, cols: dict[str, NDArray[np.float64]], mode: Mode) -> None:
     """NaN/inf anywhere, ``mtq`` not 0/1, bad mode labels (rules 0-2)."""
-    for name in ALL_COLUMNS:
+    for name in (*ALL_COLUMNS, *sorted(k for k in cols if HK_NAME.fullmatch(k))):
         if name in cols:
             found.add(0, ~np.isfinite(cols[name]), name, _nonfinite(cols[name]))
     if "mtq" in cols:

@@ -279,6 +279,9 @@ def write_pass_csv(tm: Telemetry, *, time_format: Literal["iso", "unix"] = "iso"
     if tm.temperature_C is not None:
         names.append("temperature")
         floats["temperature"] = tm.temperature_C
+    for k in sorted(tm.hk):
+        names.append(k)
+        floats[k] = tm.hk[k]
     head = (",".join(names) + "\n").encode()
     if n == 0:
         return head

@@ -19,9 +19,9 @@ import numpy as np
 import pyarrow as pa
 from numpy.typing import NDArray
 
-from calib_core import ALL_COLUMNS, Telemetry
+from calib_core import Telemetry
 
-from .checks import Mode, Options, check_columns, check_count, check_lengths
+from .checks import Mode, Options, check_columns, check_count, check_lengths, is_known_column
 from .columns import ColumnSource, convert_columns
 from .errors import CellError, PassTooLarge, PassValidationError, show
 from .times import parse_time_strings
@@ -175,7 +175,7 @@ def _members(text: str, opts: Options) -> list[_Column]:
 
 def _read_member(key: str, value: Any, seen: list[_Column]) -> _Column:
     col = _Column(key, value)
-    known = key in ALL_COLUMNS and all(c.name != key for c in seen)
+    known = is_known_column(key) and all(c.name != key for c in seen)
     if known and isinstance(value, list):
         try:
             col.values = _convert(key, value)
