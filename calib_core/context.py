@@ -55,7 +55,7 @@ class Context:
     def __init__(self, tm: Telemetry, tles: Sequence[Tle], config: EstimationConfig) -> None:
         if len(tm) == 0:
             raise EstimationInputError("no samples to estimate from")
-        self.tm = tm
+        self.tm = tm.raw()  # the raw field b + ob: estimates are of the total bias
         self.tles = list(tles)
         self.config = config
         self.mount = config.mount_matrix

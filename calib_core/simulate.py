@@ -11,6 +11,10 @@ Measurement model (magnetometer frame, nT)::
 
 with A_true the true ECI-to-body rotation (nominal attitude times jitter), ``mount`` the
 magnetometer-to-body rotation and D a symmetric scale/non-orthogonality matrix.
+
+An onboard correction (``onboard_bias_nT`` from ``onboard_from_unix`` on) is subtracted from
+``B_meas`` on board: the telemetry's field is ``B_meas - ob`` and, with ``onboard_columns``,
+it carries ``ob`` (columns ``ob_x, ob_y, ob_z``; zeros before the uplink).
 """
 
 from __future__ import annotations
@@ -92,6 +96,11 @@ class SimulationSpec:
     eccentricity: float = 0.0
     tle: Tle | None = None
     seed: int = 1
+    #: bias subtracted on board from ``onboard_from_unix`` on (None: nothing on board)
+    onboard_bias_nT: ArrayLike | None = None
+    onboard_from_unix: float = -np.inf
+    #: the telemetry carries the onboard bias as ``ob_*`` columns
+    onboard_columns: bool = True
 
 
 @dataclass
@@ -230,6 +239,14 @@ def _truth(
     }
 
 
+def _onboard(spec: SimulationSpec, t: FloatArray) -> FloatArray | None:
+    """The bias subtracted on board per sample (N, 3), or None."""
+    if spec.onboard_bias_nT is None:
+        return None
+    on = (t >= spec.onboard_from_unix)[:, None]
+    return np.where(on, _vec3(spec.onboard_bias_nT, "onboard_bias_nT")[None, :], 0.0)
+
+
 def simulate(spec: SimulationSpec) -> Simulation:
     """Simulate one stretch of telemetry with known truth (see the module docstring)."""
     rng = np.random.default_rng(spec.seed)
@@ -283,6 +300,9 @@ def simulate(spec: SimulationSpec) -> Simulation:
     keep = _gap_mask(n, spec.step_s, spec.gap_fraction, rng)
     quat = rows_to_quat_wxyz(np.transpose(rows, (0, 2, 1)))  # body -> ECI
     meas = np.round(meas, 3)
+    ob = _onboard(spec, t)
+    if ob is not None:
+        meas = np.round(meas - ob, 3)
     tm = Telemetry(
         time_unix=t[keep],
         b_nT=meas[keep],
@@ -291,6 +311,7 @@ def simulate(spec: SimulationSpec) -> Simulation:
         r_km=r[keep],
         v_km_s=v[keep],
         mtq=mtq[keep],
+        onboard_bias_nT=ob[keep] if ob is not None and spec.onboard_columns else None,
     )
     truth = _truth(spec, tle, (bias0, drift, d_matrix, mount), bias[keep], t[keep])
     return Simulation(

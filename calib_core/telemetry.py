@@ -10,6 +10,9 @@ Conventions (docs/methods.md, "Units, frames and conventions"):
 - ``r_km`` / ``v_km_s``: optional (N, 3) ECI (TEME) position and velocity.
 - ``mtq``: optional (N,) bool, magnetorquer active (sample kept but never used to estimate).
 - ``temperature_C``: optional (N,) sensor temperature, degC.
+- ``onboard_bias_nT``: optional (N, 3) bias already subtracted on board (columns ``ob_x, ob_y,
+  ob_z``), magnetometer frame: the raw field is ``b_nT + onboard_bias_nT`` (:meth:`raw`), and
+  the estimators always work on it, so an estimate is of the total bias.
 """
 
 from __future__ import annotations
@@ -29,8 +32,13 @@ REQUIRED_COLUMNS: tuple[str, ...] = ("time", "bx", "by", "bz", "mode")
 QUATERNION_COLUMNS: tuple[str, ...] = ("qw", "qx", "qy", "qz")
 EPHEMERIS_COLUMNS: tuple[str, ...] = ("x", "y", "z", "vx", "vy", "vz")
 OPTIONAL_SCALAR_COLUMNS: tuple[str, ...] = ("mtq", "temperature")
+ONBOARD_COLUMNS: tuple[str, ...] = ("ob_x", "ob_y", "ob_z")
 ALL_COLUMNS: tuple[str, ...] = (
-    REQUIRED_COLUMNS + QUATERNION_COLUMNS + EPHEMERIS_COLUMNS + OPTIONAL_SCALAR_COLUMNS
+    REQUIRED_COLUMNS
+    + QUATERNION_COLUMNS
+    + EPHEMERIS_COLUMNS
+    + OPTIONAL_SCALAR_COLUMNS
+    + ONBOARD_COLUMNS
 )
 
 
@@ -46,6 +54,7 @@ class Telemetry:
     v_km_s: FloatArray | None = None
     mtq: BoolArray | None = None
     temperature_C: FloatArray | None = None
+    onboard_bias_nT: FloatArray | None = None
     extra: dict[str, object] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -78,6 +87,10 @@ class Telemetry:
             self.temperature_C = np.ascontiguousarray(self.temperature_C, dtype=np.float64)
             if self.temperature_C.shape != (n,):
                 raise ValueError(f"temperature_C must have shape ({n},)")
+        if self.onboard_bias_nT is not None:
+            self.onboard_bias_nT = np.ascontiguousarray(self.onboard_bias_nT, dtype=np.float64)
+            if self.onboard_bias_nT.shape != (n, 3):
+                raise ValueError(f"onboard_bias_nT must have shape ({n}, 3)")
 
     def __len__(self) -> int:
         return int(self.time_unix.shape[0])
@@ -89,6 +102,16 @@ class Telemetry:
     @property
     def has_ephemeris(self) -> bool:
         return self.r_km is not None
+
+    def raw(self) -> Telemetry:
+        """The raw field ``b_nT + onboard_bias_nT`` (self when nothing was subtracted on board);
+        the result has no ``onboard_bias_nT``."""
+        if self.onboard_bias_nT is None:
+            return self
+        out = self.select(slice(None))
+        out.b_nT = self.b_nT + self.onboard_bias_nT
+        out.onboard_bias_nT = None
+        return out
 
     @property
     def modes_present(self) -> list[str]:
@@ -109,6 +132,7 @@ class Telemetry:
             v_km_s=pick(self.v_km_s),  # type: ignore[arg-type]
             mtq=pick(self.mtq),  # type: ignore[arg-type]
             temperature_C=pick(self.temperature_C),  # type: ignore[arg-type]
+            onboard_bias_nT=pick(self.onboard_bias_nT),  # type: ignore[arg-type]
         )
 
     @staticmethod
@@ -139,6 +163,7 @@ class Telemetry:
             v_km_s=cat("v_km_s"),  # type: ignore[arg-type]
             mtq=cat("mtq"),  # type: ignore[arg-type]
             temperature_C=cat("temperature_C"),  # type: ignore[arg-type]
+            onboard_bias_nT=cat("onboard_bias_nT"),  # type: ignore[arg-type]
         )
         if len(out) > 1 and not bool(np.all(np.diff(out.time_unix) > 0)):
             raise ValueError("passes overlap in time: times are not strictly increasing")

@@ -169,7 +169,7 @@ def test_uplink_in_nt_and_counts_then_recorded(
     assert u2["approval_id"] == ap2["id"]
     assert u2["onboard_before_nT"] == [1001.0, -801.0, 5.0]
     assert u2["residual_nT"] == pytest.approx([2.0, 1.0, -1.0], abs=1e-12)
-    assert u2["onboard_source"] == {"approval_id": ap["id"]}
+    assert u2["onboard_source"] == {"kind": "uplinks", "approval_id": ap["id"]}
     listed = client.get(f"{API}/spacecraft/{sc}/bias/approvals", headers=operator).json()
     assert [a["id"] for a in listed] == [ap2["id"], ap["id"]]
 

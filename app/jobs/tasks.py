@@ -4,7 +4,9 @@ that results are stored exactly once, by the worker that still owns the job.
 
 ``estimation``: load the passes in [from, to], the TLE history and the configuration snapshot
 of the job, run the estimator (``method`` "all": every applicable method side by side) and
-store one estimate per method result.
+store one estimate per method result. The samples carry their on-board bias (their ``ob_*``
+columns, else the recorded uplinks: app.services.onboard), so the estimators work on the raw
+field and estimate the total bias; the job's result names the source as ``onboard_source``.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from app.db.queue import ClaimedJob
 from app.errors import InvalidInputError, NotFoundError
 from app.services import estimates as est_svc
-from app.services import passes as pass_svc
+from app.services import onboard as ob_svc
 from app.services import spacecraft as sc_svc
 from app.settings import Settings
 from app.spacecraft_config import SpacecraftConfig
@@ -82,7 +84,7 @@ def run_estimation(ctx: TaskContext) -> StoreFn:
     with ctx.factory() as s:
         sc_svc.get(s, sc_id)
         tles = sc_svc.tles(s, sc_id)
-        tm = pass_svc.load_samples(s, sc_id, t0, t1)
+        tm, ob_source = ob_svc.load_samples(s, sc_id, t0, t1)
     if len(tm) == 0:
         raise JobInputError(
             f"no samples of spacecraft {sc_id} between {unix_to_iso(t0)} and {unix_to_iso(t1)}"
@@ -103,6 +105,7 @@ def run_estimation(ctx: TaskContext) -> StoreFn:
             out["estimate_ids"] = {m: r.id for m, r in zip(names, rows, strict=True)}
             out["accepted"] = {m: r.accepted for m, r in zip(names, rows, strict=True)}
             out["alert"] = {m: r.alert for m, r in zip(names, rows, strict=True)}
+            out["onboard_source"] = ob_source
             return out
 
         return store_all
@@ -112,7 +115,9 @@ def run_estimation(ctx: TaskContext) -> StoreFn:
     def store_one(session: Session) -> dict[str, Any]:
         (row,) = est_svc.store_estimates(session, sc_id, job.id, [result], alert_sigma=alert_sigma)
         out = dict(row.result)
-        out.update(estimate_id=row.id, accepted=row.accepted, alert=row.alert)
+        out.update(
+            estimate_id=row.id, accepted=row.accepted, alert=row.alert, onboard_source=ob_source
+        )
         return out
 
     return store_one

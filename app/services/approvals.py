@@ -10,8 +10,9 @@ Counts: ``counts = round(bias_nT * counts_per_nT)`` with ``sensor.counts_per_nT`
 **half away from zero** (2.5 -> 3, -2.5 -> -3) of the float64 product; without
 ``counts_per_nT`` the counts are null.
 
-The bias on board: the bias of the latest uplinked approval whose effective time is not
-after the instant asked (``onboard_at``); the residual is the total minus the on-board bias.
+The bias on board (``onboard.onboard_at``): the telemetry's ``ob_*`` at the instant asked, or
+the latest recorded uplink effective by then; the residual is the total minus the on-board
+bias.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from app.spacecraft_config import SpacecraftConfig
 from calib_core import unix_to_iso
 
 from . import events
+from . import onboard as ob_svc
 from . import spacecraft as sc_svc
 from .auth import Principal
 
@@ -212,34 +214,6 @@ def record_uplink(
     return ap
 
 
-def uplinks(session: Session, spacecraft_id: int) -> list[BiasApproval]:
-    """Recorded uplinks, oldest effective time first."""
-    q = select(BiasApproval).where(
-        BiasApproval.spacecraft_id == spacecraft_id, BiasApproval.effective_unix.is_not(None)
-    )
-    return list(session.execute(q.order_by(BiasApproval.effective_unix, BiasApproval.id)).scalars())
-
-
-def onboard_at(
-    session: Session, spacecraft_id: int, t_unix: float, *, exclude_id: int | None = None
-) -> tuple[list[float], int | None]:
-    """The bias on board at ``t_unix`` from the recorded uplinks: (bias nT, approval id);
-    zeros and None before the first uplink."""
-    q = select(BiasApproval).where(
-        BiasApproval.spacecraft_id == spacecraft_id,
-        BiasApproval.effective_unix.is_not(None),
-        BiasApproval.effective_unix <= t_unix,
-    )
-    if exclude_id is not None:
-        q = q.where(BiasApproval.id != exclude_id)
-    ap = session.execute(
-        q.order_by(BiasApproval.effective_unix.desc(), BiasApproval.id.desc()).limit(1)
-    ).scalar()
-    if ap is None:
-        return [0.0, 0.0, 0.0], None
-    return [float(b) for b in ap.bias_nT], ap.id
-
-
 def _iso(d: Any) -> str | None:
     return None if d is None else unix_to_iso(d.timestamp())
 
@@ -275,7 +249,7 @@ def uplink_view(session: Session, ap: BiasApproval) -> dict[str, Any]:
     e = session.get(Estimate, ap.estimate_id)
     assert e is not None  # the foreign key restricts deletion
     t = ap.effective_unix if ap.effective_unix is not None else utcnow().timestamp()
-    onboard, onboard_id = onboard_at(session, ap.spacecraft_id, t, exclude_id=ap.id)
+    onboard, source = ob_svc.onboard_at(session, ap.spacecraft_id, t, exclude_id=ap.id)
     residual = [b - o for b, o in zip(ap.bias_nT, onboard, strict=True)]
     return {
         **view(session, ap),
@@ -290,7 +264,7 @@ def uplink_view(session: Session, ap: BiasApproval) -> dict[str, Any]:
             "valid_axes": e.valid_axes,
         },
         "onboard_before_nT": onboard,
-        "onboard_source": {"approval_id": onboard_id} if onboard_id is not None else None,
+        "onboard_source": source,
         "residual_nT": residual,
         "residual_counts": to_counts(residual, ap.counts_per_nT),
     }

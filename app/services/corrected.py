@@ -18,6 +18,11 @@ in each open interval between them. It is built from estimate and pass metadata 
 any sample is read, and it names the estimates applied (to some part of the stored passes in
 the range) and the uncorrected intervals; streaming then applies that same plan to each chunk
 with ``searchsorted``, vectorised.
+
+The raw field is ``b + ob`` (app.services.onboard): the bias already subtracted on board, from
+the pass's ``ob_*`` columns or else the recorded uplinks (``onboard_source``). With
+``bias=True`` the output adds per sample the total bias applied (``bias_*`` = Delta(t)), the
+on-board bias (``ob_*``) and the residual still to remove (``residual_*`` = Delta(t) - ob).
 """
 
 from __future__ import annotations
@@ -39,10 +44,13 @@ from app.db.models import Pass
 from app.errors import InvalidInputError
 from calib_core import EstimateResult, Telemetry, unix_to_iso
 
+from . import onboard as ob_svc
 from . import passes as pass_svc
 from . import spacecraft as sc_svc
 
 AXES = ("x", "y", "z")
+VALUE_COLUMNS = ("bx", "by", "bz")
+BIAS_COLUMNS = tuple(f"{p}_{a}" for p in ("bias", "ob", "residual") for a in AXES)
 #: samples per formatted chunk
 CHUNK_SAMPLES = 16_384
 
@@ -142,6 +150,10 @@ class CorrectionPlan:
     passes: list[tuple[int, float, float]]
     applied_ids: list[int] = field(default_factory=list)
     uncorrected: list[dict[str, Any]] = field(default_factory=list)
+    #: the recorded uplinks, for passes without ``ob_*`` columns
+    onboard: ob_svc.UplinkTimeline = field(default_factory=ob_svc.UplinkTimeline.empty)
+    #: telemetry | uplinks | mixed (None: no pass)
+    onboard_source: str | None = None
 
     def table(self, mode: str | None, axis: int) -> AxisTable:
         key = (mode if self.mode_dependent else None, axis)
@@ -243,7 +255,7 @@ def plan_correction(
     sc_svc.get(session, spacecraft_id)
     lo = -math.inf if from_unix is None else float(from_unix)
     hi = math.inf if to_unix is None else float(to_unix)
-    pq = select(Pass.id, Pass.start_unix, Pass.end_unix, Pass.modes).where(
+    pq = select(Pass.id, Pass.start_unix, Pass.end_unix, Pass.modes, Pass.columns).where(
         Pass.spacecraft_id == spacecraft_id
     )
     if from_unix is not None:
@@ -286,6 +298,8 @@ def plan_correction(
         tables=tables,
         mode_dependent=mode_dependent,
         passes=passes,
+        onboard=ob_svc.timeline(session, spacecraft_id),
+        onboard_source=ob_svc.source_of("onboard_bias" in (r.columns or []) for r in prow),
     )
     _describe(plan, {int(r.id): list(r.modes or []) for r in prow})
     plan.results = {r: EstimateResult.from_dict(rows[r].result) for r in sorted(referenced)}
@@ -382,19 +396,32 @@ def _load(factory: sessionmaker[Session], spacecraft_id: int, pass_id: int) -> T
 
 
 def _chunks(
-    factory: sessionmaker[Session], plan: CorrectionPlan
+    factory: sessionmaker[Session], plan: CorrectionPlan, bias: bool = False
 ) -> Iterator[tuple[FloatArray, FloatArray]]:
-    """(time, corrected) chunk by chunk (:func:`iter_chunks`)."""
-    for t, _raw, corr, _mode in iter_chunks(factory, plan):
-        yield t, corr
+    """(time, corrected) chunk by chunk (:func:`iter_chunks`); with ``bias`` the values also
+    hold the total, on-board and residual bias (``VALUE_COLUMNS + BIAS_COLUMNS``)."""
+    for t, raw, corr, _mode, ob in iter_onboard_chunks(factory, plan):
+        if not bias:
+            yield t, corr
+            continue
+        total = raw - corr
+        yield t, np.hstack([corr, total, ob, total - ob])
 
 
 def iter_chunks(
     factory: sessionmaker[Session], plan: CorrectionPlan, chunk_samples: int = CHUNK_SAMPLES
 ) -> Iterator[tuple[FloatArray, FloatArray, FloatArray, NDArray[np.str_]]]:
-    """(time, raw, corrected, mode) chunk by chunk, pass by pass. The next pass is read and
-    decoded in a helper thread while this one is corrected and formatted: at most two passes
-    in memory."""
+    """(time, raw, corrected, mode) chunk by chunk (:func:`iter_onboard_chunks`)."""
+    for t, raw, corr, mode, _ob in iter_onboard_chunks(factory, plan, chunk_samples):
+        yield t, raw, corr, mode
+
+
+def iter_onboard_chunks(
+    factory: sessionmaker[Session], plan: CorrectionPlan, chunk_samples: int = CHUNK_SAMPLES
+) -> Iterator[tuple[FloatArray, FloatArray, FloatArray, NDArray[np.str_], FloatArray]]:
+    """(time, raw = b + ob, corrected, mode, ob) chunk by chunk, pass by pass. The next pass
+    is read and decoded in a helper thread while this one is corrected and formatted: at most
+    two passes in memory."""
     if not plan.passes:
         return
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="corrected-read") as pool:
@@ -410,62 +437,73 @@ def iter_chunks(
             a, z = int(idx[0]), int(idx[-1]) + 1  # increasing times: the kept part is a slice
             for lo in range(a, z, chunk_samples):
                 hi = min(lo + chunk_samples, z)
-                t, raw, mode = tm.time_unix[lo:hi], tm.b_nT[lo:hi], tm.mode[lo:hi]
-                yield t, raw, plan.correct(t, raw, mode), mode
+                t, mode = tm.time_unix[lo:hi], tm.mode[lo:hi]
+                obc = tm.onboard_bias_nT
+                ob = plan.onboard.at(t) if obc is None else obc[lo:hi]
+                raw = tm.b_nT[lo:hi] + ob
+                yield t, raw, plan.correct(t, raw, mode), mode, ob
             del tm
 
 
-def iter_corrected_csv(factory: sessionmaker[Session], plan: CorrectionPlan) -> Iterator[bytes]:
-    """``time,bx,by,bz`` CSV (app.telemetry_io.iter_samples_csv formats)."""
+def iter_corrected_csv(
+    factory: sessionmaker[Session], plan: CorrectionPlan, bias: bool = False
+) -> Iterator[bytes]:
+    """``time,bx,by,bz`` CSV (app.telemetry_io.iter_samples_csv formats), with ``bias`` also
+    the ``BIAS_COLUMNS``."""
     from app.telemetry_io import iter_samples_csv
 
+    names = VALUE_COLUMNS + (BIAS_COLUMNS if bias else ())
     header = True
-    for t, corr in _chunks(factory, plan):
-        yield from iter_samples_csv(t, corr, header=header, chunk_rows=CHUNK_SAMPLES)
+    for t, values in _chunks(factory, plan, bias):
+        yield from iter_samples_csv(
+            t, values, header=header, chunk_rows=CHUNK_SAMPLES, columns=names
+        )
         header = False
     if header:
-        yield b"time,bx,by,bz\n"
+        yield (",".join(("time", *names)) + "\n").encode()
 
 
-_JSON_SPLITS = (b'{"time":[', b'],"bx":[', b'],"by":[', b'],"bz":[', b"]}")
-
-
-def _json_columns(t: FloatArray, corr: FloatArray) -> list[bytes]:
-    """The four column bodies (comma-separated values) of one chunk, formatted by
-    app.telemetry_io.iter_samples_json (``{"time":[...],"bx":[...],"by":[...],"bz":[...]}``)."""
+def _json_columns(t: FloatArray, values: FloatArray, names: tuple[str, ...]) -> list[bytes]:
+    """The column bodies (comma-separated values) of one chunk, time first, formatted by
+    app.telemetry_io.iter_samples_json (``{"time":[...],"bx":[...],...}``)."""
     from app.telemetry_io import iter_samples_json
 
-    doc = b"".join(iter_samples_json(t, corr, chunk_rows=max(1, t.shape[0])))
+    doc = b"".join(
+        iter_samples_json(t, values, chunk_rows=max(1, t.shape[0]), columns=names)
+    )
+    splits = [b'{"time":[', *(f'],"{n}":['.encode() for n in names), b"]}"]
     out = []
-    pos = len(_JSON_SPLITS[0])
-    for k in range(1, 5):
-        end = doc.index(_JSON_SPLITS[k], pos)
+    pos = len(splits[0])
+    for sep in splits[1:]:
+        end = doc.index(sep, pos)
         out.append(doc[pos:end])
-        pos = end + len(_JSON_SPLITS[k])
+        pos = end + len(sep)
     return out
 
 
 def iter_corrected_json(
-    factory: sessionmaker[Session], plan: CorrectionPlan, meta: dict[str, Any]
+    factory: sessionmaker[Session], plan: CorrectionPlan, meta: dict[str, Any], bias: bool = False
 ) -> Iterator[bytes]:
-    """One JSON object: ``meta`` members, then the columns ``time``, ``bx``, ``by``, ``bz``.
+    """One JSON object: ``meta`` members, then the columns ``time``, ``bx``, ``by``, ``bz``
+    (with ``bias``, then the ``BIAS_COLUMNS``).
 
     Columnar output needs each column whole before the next: in one pass over the data the
-    ``time`` column is streamed while the three others are spooled to temporary files
+    ``time`` column is streamed while the others are spooled to temporary files
     (memory beyond one pass stays bounded), then those are streamed in turn."""
     import json
     import tempfile
 
+    names = VALUE_COLUMNS + (BIAS_COLUMNS if bias else ())
     head = json.dumps(meta, separators=(",", ":"))[:-1]
     yield head.encode() + (b"," if len(meta) else b"") + b'"time":['
     with contextlib.ExitStack() as stack:
         spools = [
             stack.enter_context(tempfile.SpooledTemporaryFile(max_size=_SPOOL_MEMORY_BYTES))
-            for _ in range(3)
+            for _ in names
         ]
         first = True
-        for t, corr in _chunks(factory, plan):
-            cols = _json_columns(t, corr)
+        for t, values in _chunks(factory, plan, bias):
+            cols = _json_columns(t, values, names)
             if not cols[0]:
                 continue
             sep = b"" if first else b","
@@ -473,7 +511,7 @@ def iter_corrected_json(
             for f, body in zip(spools, cols[1:], strict=True):
                 f.write(sep + body)
             first = False
-        for f, name in zip(spools, ("bx", "by", "bz"), strict=True):
+        for f, name in zip(spools, names, strict=True):
             yield f'],"{name}":['.encode()
             f.seek(0)
             while block := f.read(_SPOOL_READ_BYTES):

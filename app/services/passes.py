@@ -11,6 +11,7 @@ and a racing identical upload that hits it is answered with the stored pass.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -62,6 +63,8 @@ def optional_columns(tm: Telemetry) -> list[str]:
         out.append("mtq")
     if tm.temperature_C is not None:
         out.append("temperature")
+    if tm.onboard_bias_nT is not None:
+        out.append("onboard_bias")
     return out
 
 
@@ -245,10 +248,16 @@ def empty_telemetry() -> Telemetry:
 
 
 def load_samples(
-    session: Session, spacecraft_id: int, from_unix: float | None, to_unix: float | None
+    session: Session,
+    spacecraft_id: int,
+    from_unix: float | None,
+    to_unix: float | None,
+    *,
+    part: Callable[[Telemetry], Telemetry] | None = None,
 ) -> Telemetry:
     """The samples of a spacecraft with from_unix <= t <= to_unix (None: unbounded), from every
-    stored pass in the range, concatenated in time order.
+    stored pass in the range, concatenated in time order (``part`` maps each pass's samples
+    before that).
 
     An optional column survives only if every pass in the range has it. No samples in range
     gives an empty Telemetry (len 0). Raises NotFoundError for an unknown spacecraft.
@@ -273,7 +282,7 @@ def load_samples(
         if not keep.all():
             tm = tm.select(keep)
         if len(tm):
-            parts.append(tm)
+            parts.append(tm if part is None else part(tm))
     if not parts:
         return empty_telemetry()
     return parts[0] if len(parts) == 1 else Telemetry.concatenate(parts)
@@ -301,4 +310,7 @@ def samples_json(tm: Telemetry) -> bytes:
         doc["mtq"] = tm.mtq.astype(np.int8).tolist()
     if tm.temperature_C is not None:
         doc["temperature"] = tm.temperature_C.tolist()
+    if tm.onboard_bias_nT is not None:
+        for i, c in enumerate(("ob_x", "ob_y", "ob_z")):
+            doc[c] = tm.onboard_bias_nT[:, i].tolist()
     return json.dumps(doc, separators=(",", ":"), allow_nan=False).encode("utf-8")

@@ -5,13 +5,13 @@
 not stored). ``content_hash`` is a sha256 over a canonical serialisation of the columns, so the
 same samples give the same hash whatever the upload format was.
 
-Byte format, version 1 (all integers little-endian)::
+Byte format, version 2 (all integers little-endian)::
 
-    header     magic "MBTC" | u8 version = 1 | u8 flags = 0 | u16 ncols | u64 nrows
+    header     magic "MBTC" | u8 version = 2 | u8 flags = 0 | u16 ncols | u64 nrows
                | u32 directory bytes
     directory  ncols entries, in payload order:
                u8 name length | name (ASCII: time bx by bz mode qw qx qy qz x y z vx vy vz mtq
-               temperature) | u8 codec | u8 decimals | u8 order | u8 planes | u32 aux
+               temperature ob_x ob_y ob_z) | u8 codec | u8 decimals | u8 order | u8 planes | u32 aux
                | u64 raw bytes | u64 stored bytes | order x u64 heads
     payloads   one zstandard frame (with content checksum) per column, ``stored bytes`` each
 
@@ -32,7 +32,8 @@ Codecs:
   nlabels x (u32 UTF-8 length, bytes), u64 nruns, nruns x u32 label code, nruns x u64 run length.
 - ``4 BOOL``  ``mtq``: numpy ``packbits`` (big bit order) of the booleans.
 
-Decoding reverses each step; a wrong magic, an unknown version or codec, or a checksum or size
+Version 1 (the same layout without the ``ob_*`` columns) still decodes. Decoding reverses
+each step; a wrong magic, an unknown version or codec, or a checksum or size
 mismatch raises ``ValueError``.
 """
 
@@ -46,7 +47,13 @@ import numpy as np
 import zstandard
 from numpy.typing import NDArray
 
-from calib_core import ALL_COLUMNS, EPHEMERIS_COLUMNS, QUATERNION_COLUMNS, Telemetry
+from calib_core import (
+    ALL_COLUMNS,
+    EPHEMERIS_COLUMNS,
+    ONBOARD_COLUMNS,
+    QUATERNION_COLUMNS,
+    Telemetry,
+)
 
 __all__ = [
     "FORMAT_VERSION",
@@ -58,7 +65,12 @@ __all__ = [
 ]
 
 MAGIC = b"MBTC"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: the column names each version may hold
+_VERSION_COLUMNS = {
+    1: frozenset(ALL_COLUMNS) - frozenset(ONBOARD_COLUMNS),
+    2: frozenset(ALL_COLUMNS),
+}
 _HEADER = struct.Struct("<4sBBHQI")
 _ENTRY = struct.Struct("<BBBBIQQ")
 _BITS, _DECIMAL, _MODE_RLE, _BOOL = 1, 2, 3, 4
@@ -89,6 +101,9 @@ def _columns(tm: Telemetry) -> dict[str, NDArray[Any]]:
         out["mtq"] = tm.mtq
     if tm.temperature_C is not None:
         out["temperature"] = tm.temperature_C
+    if tm.onboard_bias_nT is not None:
+        for j, c in enumerate(ONBOARD_COLUMNS):
+            out[c] = tm.onboard_bias_nT[:, j]
     return {c: np.ascontiguousarray(out[c]) for c in ALL_COLUMNS if c in out}
 
 
@@ -109,6 +124,7 @@ def _telemetry(cols: dict[str, NDArray[Any]], n: int) -> Telemetry:
         v_km_s=stack(EPHEMERIS_COLUMNS[3:]),
         mtq=cols.get("mtq"),
         temperature_C=cols.get("temperature"),
+        onboard_bias_nT=stack(ONBOARD_COLUMNS),
     )
 
 
@@ -325,7 +341,7 @@ def _read_directory(blob: bytes) -> tuple[int, list[dict[str, Any]], int]:
     magic, version, _flags, ncols, n, dir_len = _HEADER.unpack_from(blob, 0)
     if magic != MAGIC:
         raise ValueError("not a magbias sample blob (bad magic)")
-    if version != FORMAT_VERSION:
+    if version not in _VERSION_COLUMNS:
         raise ValueError(f"unsupported sample blob version {version} (this is {FORMAT_VERSION})")
     pos = _HEADER.size
     end = pos + dir_len
@@ -337,6 +353,8 @@ def _read_directory(blob: bytes) -> tuple[int, list[dict[str, Any]], int]:
             raise ValueError("corrupt blob: truncated directory")
         ln = blob[pos]
         name = blob[pos + 1 : pos + 1 + ln].decode("ascii")
+        if name not in _VERSION_COLUMNS[version]:
+            raise ValueError(f"corrupt blob: column {name!r} in a version {version} blob")
         pos += 1 + ln
         if pos + _ENTRY.size > end:
             raise ValueError("corrupt blob: truncated directory")

@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 from calib_core import (
     ALL_COLUMNS,
     EPHEMERIS_COLUMNS,
+    ONBOARD_COLUMNS,
     QUATERNION_COLUMNS,
     REQUIRED_COLUMNS,
     Telemetry,
@@ -76,7 +77,11 @@ def check_columns(names: Sequence[str], line: int | None) -> None:
             line=line,
             column=",".join(missing),
         )
-    for group, what in ((QUATERNION_COLUMNS, "quaternion"), (EPHEMERIS_COLUMNS, "ephemeris")):
+    for group, what in (
+        (QUATERNION_COLUMNS, "quaternion"),
+        (EPHEMERIS_COLUMNS, "ephemeris"),
+        (ONBOARD_COLUMNS, "onboard bias"),
+    ):
         present = [c for c in group if c in seen]
         if present and len(present) != len(group):
             absent = [c for c in group if c not in seen]
@@ -188,6 +193,9 @@ def build(cols: dict[str, NDArray[np.float64]], mode: Mode, opts: Options, n: in
             v_km_s=v,
             mtq=(cols["mtq"] != 0) if "mtq" in cols else None,
             temperature_C=cols.get("temperature"),
+            onboard_bias_nT=(
+                np.column_stack([cols[c] for c in ONBOARD_COLUMNS]) if "ob_x" in cols else None
+            ),
         )
 
 

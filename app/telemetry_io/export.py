@@ -19,7 +19,7 @@ import pyarrow.compute as pc
 from numpy.typing import ArrayLike, NDArray
 
 from app.storage.codec import mode_runs
-from calib_core import EPHEMERIS_COLUMNS, QUATERNION_COLUMNS, Telemetry
+from calib_core import EPHEMERIS_COLUMNS, ONBOARD_COLUMNS, QUATERNION_COLUMNS, Telemetry
 
 from .checks import B_COLUMNS
 from .times import T_MAX_UNIX, T_MIN_UNIX, civil_from_days, sec_ns_to_unix, string_matrix_parts
@@ -151,26 +151,34 @@ def _compact(mat: NDArray[np.uint8]) -> bytes:
 
 
 def _check_samples(
-    time_unix: ArrayLike, b_nT: ArrayLike
+    time_unix: ArrayLike, b_nT: ArrayLike, width: int = 3
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     t = np.asarray(time_unix, dtype=np.float64)
     b = np.asarray(b_nT, dtype=np.float64)
-    if t.ndim != 1 or b.shape != (t.shape[0], 3):
-        raise ValueError(f"time_unix must be (N,) and b_nT (N, 3); got {t.shape}, {b.shape}")
+    if t.ndim != 1 or b.shape != (t.shape[0], width):
+        raise ValueError(
+            f"time_unix must be (N,) and b_nT (N, {width}); got {t.shape}, {b.shape}"
+        )
     _check_time_range(t)
     return t, b
 
 
 def iter_samples_csv(
-    time_unix: ArrayLike, b_nT: ArrayLike, *, header: bool = True, chunk_rows: int = 65536
+    time_unix: ArrayLike,
+    b_nT: ArrayLike,
+    *,
+    header: bool = True,
+    chunk_rows: int = 65536,
+    columns: Sequence[str] = B_COLUMNS,
 ) -> Iterator[bytes]:
     """Stream ``time,bx,by,bz`` CSV: ISO 8601 UTC times rounded to the millisecond
     (``2026-03-20T00:00:00.000Z``), field values in nT with exactly 3 decimals (as Python's
-    ``format(v, '.3f')``), ``\\n`` line ends, ``chunk_rows`` rows per yielded chunk."""
-    t, b = _check_samples(time_unix, b_nT)
+    ``format(v, '.3f')``), ``\\n`` line ends, ``chunk_rows`` rows per yielded chunk.
+    ``columns`` names the value columns (``b_nT`` is (N, len(columns)))."""
+    t, b = _check_samples(time_unix, b_nT, len(columns))
     if chunk_rows < 1:
         raise ValueError("chunk_rows must be positive")
-    head = b"time,bx,by,bz\n" if header else b""
+    head = (",".join(("time", *columns)) + "\n").encode() if header else b""
     if t.shape[0] == 0:
         if head:
             yield head
@@ -178,7 +186,7 @@ def iter_samples_csv(
     for lo in range(0, t.shape[0], chunk_rows):
         hi = min(lo + chunk_rows, t.shape[0])
         n = hi - lo
-        nums = [_number_slots(b[lo:hi, j], c, _S_COMMA) for j, c in enumerate(B_COLUMNS)]
+        nums = [_number_slots(b[lo:hi, j], c, _S_COMMA) for j, c in enumerate(columns)]
         width = 6 + sum(p.shape[1] for p in nums) + 1
         row = np.empty((n, width), dtype=np.uint32)
         sec, ms = _split_seconds(t[lo:hi], 3)
@@ -193,16 +201,20 @@ def iter_samples_csv(
 
 
 def iter_samples_json(
-    time_unix: ArrayLike, b_nT: ArrayLike, *, chunk_rows: int = 65536
+    time_unix: ArrayLike,
+    b_nT: ArrayLike,
+    *,
+    chunk_rows: int = 65536,
+    columns: Sequence[str] = B_COLUMNS,
 ) -> Iterator[bytes]:
     """Stream one columnar JSON object ``{"time":[...],"bx":[...],"by":[...],"bz":[...]}``;
     the concatenated chunks are valid JSON. Same number and time formats as
     :func:`iter_samples_csv`."""
-    t, b = _check_samples(time_unix, b_nT)
+    t, b = _check_samples(time_unix, b_nT, len(columns))
     if chunk_rows < 1:
         raise ValueError("chunk_rows must be positive")
     n_all = t.shape[0]
-    for k, name in enumerate(("time", *B_COLUMNS)):
+    for k, name in enumerate(("time", *columns)):
         opening = ("{" if k == 0 else "],") + f'"{name}":['
         yield opening.encode()
         for lo in range(0, n_all, chunk_rows):
@@ -279,6 +291,9 @@ def write_pass_csv(tm: Telemetry, *, time_format: Literal["iso", "unix"] = "iso"
     if tm.temperature_C is not None:
         names.append("temperature")
         floats["temperature"] = tm.temperature_C
+    if tm.onboard_bias_nT is not None:
+        names += list(ONBOARD_COLUMNS)
+        floats.update({c: tm.onboard_bias_nT[:, j] for j, c in enumerate(ONBOARD_COLUMNS)})
     head = (",".join(names) + "\n").encode()
     if n == 0:
         return head

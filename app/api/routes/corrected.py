@@ -40,6 +40,11 @@ _CSV_EXAMPLE = (
         "`format=parquet` (pyarrow) and `format=cdf` (ISTP attributes, Epoch TT2000) carry the "
         "raw and corrected vectors and the applied estimates' ids, methods and validity "
         "(docs/formats.md). "
+        "The raw field is b + ob, ob the bias already subtracted on board (the passes' "
+        "`ob_*` columns, else the recorded uplinks): `X-Magbias-Onboard-Source` is "
+        "`telemetry`, `uplinks`, `mixed` or `none`; with `bias=true` the CSV and JSON add "
+        "per sample the total bias applied `bias_x..z`, the on-board bias `ob_x..z` and the "
+        "residual still to remove `residual_x..z` = bias - ob. "
         "Role: viewer."
     ),
     response_class=StreamingResponse,
@@ -75,6 +80,9 @@ def corrected_samples(
     format: Annotated[
         Literal["csv", "json", "parquet", "cdf"], Query(description="csv, json, parquet or cdf")
     ] = "csv",
+    bias: Annotated[
+        bool, Query(description="add the total, on-board and residual bias (csv, json)")
+    ] = False,
 ) -> StreamingResponse:
     plan = svc.plan_correction(
         session, spacecraft_id, parse_time(from_, "from"), parse_time(to, "to")
@@ -85,6 +93,7 @@ def corrected_samples(
     headers = {
         "X-Magbias-Estimate-Ids": ids,
         "X-Magbias-Uncorrected": svc.uncorrected_header(plan),
+        "X-Magbias-Onboard-Source": plan.onboard_source or "none",
         "Cache-Control": "no-store",
     }
     if meta is not None:
@@ -105,12 +114,13 @@ def corrected_samples(
             "unit": "nT",
             "estimate_ids": plan.applied_ids,
             "uncorrected": plan.uncorrected,
+            "onboard_source": plan.onboard_source,
         }
         return StreamingResponse(
-            svc.iter_corrected_json(factory, plan, meta_json),
+            svc.iter_corrected_json(factory, plan, meta_json, bias),
             media_type="application/json",
             headers=headers,
         )
     return StreamingResponse(
-        svc.iter_corrected_csv(factory, plan), media_type="text/csv", headers=headers
+        svc.iter_corrected_csv(factory, plan, bias), media_type="text/csv", headers=headers
     )
