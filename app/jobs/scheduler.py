@@ -7,6 +7,8 @@ NOTHING``: a slot is enqueued once however many schedulers run, and a scheduler 
 slots were missed enqueues only the latest of them (one job, not one per missed day). Slots
 before the spacecraft was registered are ignored. The job snapshots the spacecraft's
 configuration; its data range is [slot - lookback_days, slot].
+
+Each tick also emits ``spacecraft.stale`` once per stale period (app.services.stale).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from app.db import queue
 from app.db.models import Spacecraft
 from app.db.session import write_session
 from app.db.types import utcnow
+from app.services import stale
 from app.services.estimates import estimation_params
 from app.settings import Settings
 from calib_core import SECONDS_PER_DAY
@@ -73,7 +76,24 @@ class Scheduler:
                 continue
             if job_id is not None:
                 new.append(job_id)
+        self.stale(t)
         return new
+
+    def stale(self, now: dt.datetime) -> list[int]:
+        """Emit ``spacecraft.stale`` where due (app.services.stale); the new event ids."""
+        out: list[int] = []
+        with write_session(self.factory) as s:
+            for sc in list(s.execute(select(Spacecraft).order_by(Spacecraft.id)).scalars()):
+                try:
+                    ev = stale.check(s, sc, now)
+                except Exception as exc:
+                    _log.warning("stale check of spacecraft %s failed: %s", sc.id, exc)
+                    s.rollback()
+                    continue
+                if ev is not None:
+                    out.append(int(ev.id))
+                    s.commit()
+        return out
 
     def _one(
         self, sc_id: int, config: dict[str, object], created_at: dt.datetime, now: dt.datetime

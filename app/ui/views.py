@@ -25,6 +25,7 @@ from app.errors import NotFoundError
 from app.services import estimates as est_svc
 from app.services import passes as pass_svc
 from app.services import spacecraft as sc_svc
+from app.services import stale as stale_svc
 from calib_core import SECONDS_PER_DAY, iso_to_unix, unix_to_iso
 
 from . import plots
@@ -35,8 +36,6 @@ DEFAULT_WINDOW_DAYS = 30
 #: beyond this many samples in the window, the mode timeline uses the passes' mode lists
 MAX_TIMELINE_SAMPLES = 1_000_000
 MAX_TIMELINE_SEGMENTS = 5_000
-#: an estimate older than this many lookback periods (plus a day) is shown as stale
-STALE_LOOKBACKS = 2.0
 RECENT_JOBS = 12
 
 
@@ -161,8 +160,7 @@ def _states(
     else:
         if not latest.accepted:
             out.append(("warn", "latest estimate: no valid axis"))
-        limit = (STALE_LOOKBACKS * lookback_days + 1.0) * SECONDS_PER_DAY
-        if now_unix - latest.epoch_unix > limit:
+        if now_unix - latest.epoch_unix > stale_svc.limit_s(lookback_days):
             out.append(("warn", "stale"))
     if cur and not all(cur.get("valid_axes", [])):
         missing = [a for a, v in zip(plots.AXES, cur["valid_axes"], strict=True) if not v]
