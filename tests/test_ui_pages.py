@@ -262,7 +262,11 @@ def test_spacecraft_page_plots_and_jobs(
     (row,) = elements(page, "tr", **{"data-job-id": str(job_id)})
     assert row["data-status"] == "queued" and "twostep" in row["text"]
     assert elements(page, "p", id="queued-flash")
-    assert elements(page, "meta", **{"http-equiv": "refresh"})  # refreshes while jobs run
+    # no reloading: the job list is updated from the event stream by the page's script
+    assert not elements(page, "meta", **{"http-equiv": "refresh"})
+    assert elements(page, "script", src="/ui/static/live.js")
+    (live,) = elements(page, "div", id="jobs-live")
+    assert live["data-src"] == f"/ui/spacecraft/{sc_id}/jobs"
 
 
 def test_viewer_sees_no_button_and_cannot_start(

@@ -32,6 +32,7 @@ ACTIONS: dict[tuple[str, str], str] = {
     ("DELETE", "/webhooks/{webhook_id}"): "webhook.deactivate",
     ("POST", "/ui/spacecraft/{spacecraft_id}/estimations"): "estimation.start",
     ("POST", "/ui/spacecraft/{spacecraft_id}/approvals"): "approval.create",
+    ("POST", "/ui/spacecraft/{spacecraft_id}/approvals/{approval_id}/uplink"): "uplink.record",
     ("POST", "/ui/login"): "ui.login",
     ("POST", "/ui/logout"): "ui.logout",
 }

@@ -9,8 +9,11 @@ the types of that spacecraft sent to webhooks; the stream always carries every t
 
 from __future__ import annotations
 
+import asyncio
 import datetime as dt
-from collections.abc import Collection
+import json
+import time
+from collections.abc import AsyncIterator, Awaitable, Callable, Collection
 from typing import Any
 
 from sqlalchemy import select
@@ -118,3 +121,40 @@ def job_ended_badly(
             spacecraft_id=spacecraft_id,
         )
         s.commit()
+
+
+def _fetch(
+    factory: Any, after: int, scope: Collection[int] | None, types: list[str]
+) -> list[tuple[int, str, str]]:
+    with factory() as s:
+        rows = since(s, after, spacecraft_ids=scope, types=types)
+        dump = json.dumps
+        return [(e.id, e.type, dump(webhooks.payload(e), separators=(",", ":"))) for e in rows]
+
+
+async def stream(
+    factory: Any,
+    disconnected: Callable[[], Awaitable[bool]],
+    *,
+    cursor: int,
+    scope: Collection[int] | None,
+    types: list[str],
+    poll_s: float,
+    keepalive_s: float,
+) -> AsyncIterator[bytes]:
+    """Server-sent events after ``cursor`` (``id``, ``event``, ``data`` = the webhook payload),
+    polling the table every ``poll_s``; a comment every ``keepalive_s`` while idle. Shared by
+    ``GET /events`` and the dashboard's ``/ui/events``."""
+    yield b": connected\n\n"  # a comment: headers and a first byte at once
+    quiet_since = time.monotonic()
+    while not await disconnected():
+        rows = await asyncio.to_thread(_fetch, factory, cursor, scope, types)
+        for eid, etype, data in rows:
+            cursor = eid
+            yield f"id: {eid}\nevent: {etype}\ndata: {data}\n\n".encode()
+        if rows:
+            quiet_since = time.monotonic()
+        elif time.monotonic() - quiet_since > keepalive_s:
+            quiet_since = time.monotonic()
+            yield b": keep-alive\n\n"
+        await asyncio.sleep(poll_s)

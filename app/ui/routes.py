@@ -5,6 +5,7 @@
 - ``GET /ui/spacecraft/{id}?days=&method=``: bias history plot, passes/mode timeline, passes,
   recent jobs, and (operator, admin) the form that starts an estimation
 - ``POST /ui/spacecraft/{id}/estimations`` (form: ``csrf``, ``method``): operator role
+- approvals, uplinks, the audit log and the live event feed: app.ui.oploop
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from app.services import estimates as est_svc
 from app.services import scopes
 from app.services.auth import authenticate
 
-from . import views
+from . import approvals_view, views
 from .auth import (
     KEY_COOKIE,
     FormTooLargeError,
@@ -54,6 +55,7 @@ router = APIRouter(prefix="/ui", include_in_schema=False)
 SECURITY_HEADERS = {
     "Content-Security-Policy": (
         "default-src 'none'; style-src 'self'; img-src 'self' data:; form-action 'self'; "
+        "script-src 'self'; connect-src 'self'; "
         "frame-ancestors 'none'; base-uri 'none'"
     ),
     "X-Frame-Options": "DENY",
@@ -235,6 +237,7 @@ def spacecraft_view(
     try:
         with request.app.state.sessionmaker() as s:
             data = views.spacecraft_page(s, spacecraft_id, days=days, method=method)
+            op = approvals_view.operator_view(s, spacecraft_id)
     except ServiceError as exc:
         return error_page(request, exc.status, exc.title, exc.detail, user)
     return page(
@@ -242,6 +245,7 @@ def spacecraft_view(
         "spacecraft.html",
         {
             "sc": data,
+            "op": op,
             "window_choices": views.WINDOW_DAYS,
             "methods": METHODS,
             "queued_job": job,

@@ -10,11 +10,7 @@ spacecraft sees only their events.
 
 from __future__ import annotations
 
-import asyncio
-import json
-import time
-from collections.abc import AsyncIterator
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import APIRouter, Header, Query, Request
 from fastapi.responses import StreamingResponse
@@ -26,20 +22,11 @@ from app.api.problems import problem_responses
 from app.errors import InvalidInputError
 from app.event_types import EVENT_TYPES, check_event_types
 from app.services import events as svc
-from app.services import webhooks as wh_svc
 
 router = APIRouter(prefix="/events", tags=["events"])
 
 POLL_S = 0.5
 KEEPALIVE_S = 15.0
-
-
-def _fetch(
-    factory: sessionmaker[Session], after: int, scope: Any, types: list[str]
-) -> list[tuple[int, str, str]]:
-    with factory() as s:
-        rows = svc.since(s, after, spacecraft_ids=scope, types=types)
-        return [(e.id, e.type, json.dumps(wh_svc.payload(e), separators=(",", ":"))) for e in rows]
 
 
 def _start(factory: sessionmaker[Session]) -> int:
@@ -87,24 +74,16 @@ async def stream_events(
     cursor = after if after is not None else await run_in_threadpool(_start, factory)
     scope = getattr(principal, "spacecraft_ids", None)
 
-    async def gen() -> AsyncIterator[bytes]:
-        nonlocal cursor
-        yield b": connected\n\n"  # a comment: headers and a first byte at once
-        quiet_since = time.monotonic()
-        while not await request.is_disconnected():
-            rows = await run_in_threadpool(_fetch, factory, cursor, scope, wanted)
-            for eid, etype, data in rows:
-                cursor = eid
-                yield f"id: {eid}\nevent: {etype}\ndata: {data}\n\n".encode()
-            if rows:
-                quiet_since = time.monotonic()
-            elif time.monotonic() - quiet_since > KEEPALIVE_S:
-                quiet_since = time.monotonic()
-                yield b": keep-alive\n\n"
-            await asyncio.sleep(POLL_S)
-
     return StreamingResponse(
-        gen(),
+        svc.stream(
+            factory,
+            request.is_disconnected,
+            cursor=cursor,
+            scope=scope,
+            types=wanted,
+            poll_s=POLL_S,
+            keepalive_s=KEEPALIVE_S,
+        ),
         media_type="text/event-stream",
         headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
     )
