@@ -41,14 +41,15 @@ def _scoped(client: TestClient, admin: dict[str, str], names: list[str], role: s
 
 def _spacecraft_routes(client: TestClient) -> list[tuple[str, str]]:
     """Every API operation with a ``{spacecraft_id}`` (from the OpenAPI document) and every
-    dashboard route with one (from the dashboard's router)."""
+    dashboard route with one (from the dashboard's routers)."""
+    from app.ui.oploop import router as oploop_router
     from app.ui.routes import router as ui_router
 
     out = []
     for path, ops in client.get("/openapi.json").json()["paths"].items():
         if "{spacecraft_id}" in path:
             out.extend((m.upper(), path) for m in ops)
-    for r in ui_router.routes:
+    for r in [*ui_router.routes, *oploop_router.routes]:
         if isinstance(r, APIRoute) and "{spacecraft_id}" in r.path:
             out.extend((m, r.path) for m in sorted(r.methods - {"HEAD"}))
     return out

@@ -17,6 +17,8 @@ from app.db.types import utcnow
 from app.errors import InvalidInputError
 from calib_core import unix_to_iso
 
+#: the route recorded for ``magbias apikey create`` (method ``CLI``, status 0: no request)
+CLI_APIKEY_CREATE = "magbias apikey create"
 #: (method, route template after the API prefix) -> action
 ACTIONS: dict[tuple[str, str], str] = {
     ("POST", "/spacecraft"): "spacecraft.create",
@@ -33,6 +35,7 @@ ACTIONS: dict[tuple[str, str], str] = {
     ("POST", "/ui/spacecraft/{spacecraft_id}/estimations"): "estimation.start",
     ("POST", "/ui/spacecraft/{spacecraft_id}/approvals"): "approval.create",
     ("POST", "/ui/spacecraft/{spacecraft_id}/approvals/{approval_id}/uplink"): "uplink.record",
+    ("CLI", CLI_APIKEY_CREATE): "key.create",
     ("POST", "/ui/login"): "ui.login",
     ("POST", "/ui/logout"): "ui.logout",
 }

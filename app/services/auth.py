@@ -23,7 +23,7 @@ from app.db.oploop_models import KeySpacecraft
 from app.db.types import utcnow
 from app.errors import ForbiddenError, InvalidInputError, NotFoundError, UnauthorizedError
 
-from . import scopes
+from . import audit, scopes
 
 KEY_PREFIX = "mbk_"
 ROLES: tuple[str, ...] = ("viewer", "operator", "admin")
@@ -146,8 +146,13 @@ def ensure_bootstrap_admin(session: Session, key_file: Path | None = None) -> st
 def create_api_key_cli(
     name: str, role: str, say: Callable[[str], None], spacecraft: Sequence[str] | None = None
 ) -> int:
-    """``magbias apikey create``: migrate if needed, create the key, ``say`` it on the last
-    line."""
+    """``magbias apikey create``: migrate if needed, create the key with its audit entry
+    (action ``key.create``, route ``magbias apikey create``, by ``cli:<OS user>`` from the
+    host name: no key made the call), ``say`` it on the last line."""
+    import getpass
+    import socket
+    from types import SimpleNamespace
+
     from app.db.migrate import upgrade_head
     from app.db.session import engine_for, make_sessionmaker, write_session
     from app.settings import get_settings
@@ -158,6 +163,17 @@ def create_api_key_cli(
     try:
         with write_session(make_sessionmaker(engine)) as session:
             rec, key = create_key(session, name=name, role=role, spacecraft=spacecraft)
+            audit.record(
+                session,
+                principal=SimpleNamespace(key_id=None, name=f"cli:{getpass.getuser()}", role=None),
+                method="CLI",
+                route=audit.CLI_APIKEY_CREATE,
+                status=0,
+                path_params={},
+                answer_ids={"id": rec.id},
+                client=socket.gethostname(),
+                request_id=None,
+            )
             created = rec.created_at.astimezone(dt.UTC).isoformat(timespec="seconds")
             say(f"created {rec.role} key {rec.name!r} (id {rec.id}, {created}); keep it secret:")
             say(key)
