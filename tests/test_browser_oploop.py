@@ -115,9 +115,12 @@ def test_limited_key_gets_404_pages_for_other_spacecraft(chromium: Any, served: 
         for suffix in ("", "/jobs"):
             resp = page.goto(f"{served.base_url}/ui/spacecraft/{other}{suffix}")
             assert resp is not None and resp.status == 404, suffix
-            assert f"spacecraft {other} not found" in page.inner_text("main")
-        missing = page.goto(f"{served.base_url}/ui/spacecraft/999999")
-        assert missing is not None and missing.status == 404  # the same as a missing one
+            hidden = page.inner_text("main")
+            assert f"spacecraft {other} not found" in hidden
+            # the same page as for a spacecraft that does not exist: nothing to enumerate
+            missing = page.goto(f"{served.base_url}/ui/spacecraft/999999{suffix}")
+            assert missing is not None and missing.status == 404
+            assert page.inner_text("main").replace("999999", str(other)) == hidden
         own = page.goto(served.base_url + "/ui/fleet")
         assert own is not None and own.status == 200
         page.click("text=DEMOSAT-1")

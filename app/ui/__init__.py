@@ -10,8 +10,8 @@ from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
 
 from . import oploop
-from .auth import LoginRequiredError
-from .routes import login_required_handler, router
+from .auth import LoginRequiredError, PageError
+from .routes import login_required_handler, page_error_handler, router
 
 STATIC_DIR = Path(__file__).resolve().parent / "static"
 
@@ -22,3 +22,4 @@ def install(app: FastAPI) -> None:
     app.include_router(oploop.router)
     app.mount("/ui/static", StaticFiles(directory=STATIC_DIR), name="ui-static")
     app.add_exception_handler(LoginRequiredError, login_required_handler)
+    app.add_exception_handler(PageError, page_error_handler)

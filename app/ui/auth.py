@@ -19,7 +19,7 @@ from urllib.parse import parse_qs
 from fastapi import Request
 from starlette.responses import Response
 
-from app.errors import UnauthorizedError
+from app.errors import ServiceError, UnauthorizedError
 from app.services import scopes
 from app.services.auth import Principal, authenticate
 
@@ -50,6 +50,16 @@ class LoginRequiredError(Exception):
         self.reason = reason
 
 
+class PageError(Exception):
+    """A service error met before the route ran (a spacecraft outside the key's scope):
+    answered with the dashboard's error page, as the route answers one that does not exist."""
+
+    def __init__(self, error: ServiceError, user: UiUser) -> None:
+        super().__init__(error.detail)
+        self.error = error
+        self.user = user
+
+
 class FormTooLargeError(Exception):
     """A form body above MAX_FORM_BYTES."""
 
@@ -77,8 +87,12 @@ def user_from_request(request: Request) -> UiUser:
         except UnauthorizedError as exc:
             raise LoginRequiredError(exc.detail) from None
     request.state.principal = principal
-    scopes.check_path(principal, request.path_params)
-    return UiUser(principal=principal, csrf=csrf_token(key))
+    user = UiUser(principal=principal, csrf=csrf_token(key))
+    try:
+        scopes.check_path(principal, request.path_params)
+    except ServiceError as exc:
+        raise PageError(exc, user) from None
+    return user
 
 
 def _secure(request: Request) -> bool:

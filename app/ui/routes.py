@@ -32,6 +32,7 @@ from .auth import (
     KEY_COOKIE,
     FormTooLargeError,
     LoginRequiredError,
+    PageError,
     UiUser,
     clear_cookies,
     new_login_token,
@@ -131,6 +132,13 @@ async def login_required_handler(request: Request, exc: Exception) -> Response:
     if request.cookies.get(KEY_COOKIE):
         clear_cookies(resp, request)
     return resp
+
+
+async def page_error_handler(request: Request, exc: Exception) -> Response:
+    """Installed for PageError (see app.ui.install)."""
+    assert isinstance(exc, PageError)
+    e = exc.error
+    return error_page(request, e.status, e.title, e.detail, exc.user)
 
 
 @router.get("", response_class=HTMLResponse)
