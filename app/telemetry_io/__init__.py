@@ -8,7 +8,7 @@ the CSV line and the column of the first problem (nothing is ever partially retu
 Order of checks (the first failing one is reported):
 
 1. structure: header (CSV), duplicate / unknown / missing columns, all-or-none groups
-   (quaternion, ephemeris), column lengths (JSON, NPZ, Parquet), zero rows, row limit;
+   (quaternion, ephemeris, onboard bias), column lengths (JSON, NPZ, Parquet), zero rows, row limit;
 2. cells, in row-major order: empty cells, unparseable numbers or times, a mix of ISO 8601 and
    Unix-seconds times in one column;
 3. values, the smallest row over all rules: NaN/inf, ``mtq`` not 0/1, bad ``mode`` label
