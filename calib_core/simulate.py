@@ -17,6 +17,10 @@ magnetometer-to-body rotation, D a symmetric scale/non-orthogonality matrix, dt 
 shift (``time_shift_s``), T the sensor temperature (degC, column ``temperature``: a sine of one
 orbital period) and I_bat the battery current (A, column ``hk_battery_A``: a smoothed square
 wave of one orbital period, eclipse-like); days from the start.
+
+An onboard correction (``onboard_bias_nT`` from ``onboard_from_unix`` on) is subtracted from
+``B_meas`` on board: the telemetry's field is ``B_meas - ob`` and, with ``onboard_columns``,
+it carries ``ob`` (columns ``ob_x, ob_y, ob_z``; zeros before the uplink).
 """
 
 from __future__ import annotations
@@ -114,6 +118,11 @@ class SimulationSpec:
     eccentricity: float = 0.0
     tle: Tle | None = None
     seed: int = 1
+    #: bias subtracted on board from ``onboard_from_unix`` on (None: nothing on board)
+    onboard_bias_nT: ArrayLike | None = None
+    onboard_from_unix: float = -np.inf
+    #: the telemetry carries the onboard bias as ``ob_*`` columns
+    onboard_columns: bool = True
 
 
 @dataclass
@@ -324,6 +333,14 @@ def _measured_geometry(
     return r, v, rows, igrf_teme(r, tm), external_field_teme(r, tm, spec.external_nT)
 
 
+def _onboard(spec: SimulationSpec, t: FloatArray) -> FloatArray | None:
+    """The bias subtracted on board per sample (N, 3), or None."""
+    if spec.onboard_bias_nT is None:
+        return None
+    on = (t >= spec.onboard_from_unix)[:, None]
+    return np.where(on, _vec3(spec.onboard_bias_nT, "onboard_bias_nT")[None, :], 0.0)
+
+
 def simulate(spec: SimulationSpec) -> Simulation:
     """Simulate one stretch of telemetry with known truth (see the module docstring)."""
     rng = np.random.default_rng(spec.seed)
@@ -375,6 +392,10 @@ def simulate(spec: SimulationSpec) -> Simulation:
 
     keep = _gap_mask(n, spec.step_s, spec.gap_fraction, rng)
     quat = rows_to_quat_wxyz(np.transpose(rows, (0, 2, 1)))  # body -> ECI, as tagged
+    meas = np.round(meas, 3)
+    ob = _onboard(spec, t)
+    if ob is not None:
+        meas = np.round(meas - ob, 3)
     tm = Telemetry(
         time_unix=t[keep],
         b_nT=np.round(meas, 3)[keep],
@@ -385,6 +406,7 @@ def simulate(spec: SimulationSpec) -> Simulation:
         mtq=mtq[keep],
         temperature_C=None if temperature is None else temperature[keep],
         hk={k: col[keep] for k, col in hk.items()},
+        onboard_bias_nT=ob[keep] if ob is not None and spec.onboard_columns else None,
     )
     truth = _truth(spec, tle, (bias0, drift, d_matrix, mount), bias[keep], t[keep])
     return Simulation(

@@ -12,6 +12,9 @@ Conventions (docs/methods.md, "Units, frames and conventions"):
 - ``temperature_C``: optional (N,) sensor temperature, degC.
 - ``hk``: optional housekeeping columns ``hk_<name>`` -> (N,) float, units in the name
   (``hk_mtq_x_A``: ampere); regressors when configured.
+- ``onboard_bias_nT``: optional (N, 3) bias already subtracted on board (columns ``ob_x, ob_y,
+  ob_z``), magnetometer frame: the raw field is ``b_nT + onboard_bias_nT`` (:meth:`raw`), and
+  the estimators always work on it, so an estimate is of the total bias.
 """
 
 from __future__ import annotations
@@ -33,8 +36,13 @@ EPHEMERIS_COLUMNS: tuple[str, ...] = ("x", "y", "z", "vx", "vy", "vz")
 OPTIONAL_SCALAR_COLUMNS: tuple[str, ...] = ("mtq", "temperature")
 #: prefix of the housekeeping columns (any number of them)
 HK_PREFIX = "hk_"
+ONBOARD_COLUMNS: tuple[str, ...] = ("ob_x", "ob_y", "ob_z")
 ALL_COLUMNS: tuple[str, ...] = (
-    REQUIRED_COLUMNS + QUATERNION_COLUMNS + EPHEMERIS_COLUMNS + OPTIONAL_SCALAR_COLUMNS
+    REQUIRED_COLUMNS
+    + QUATERNION_COLUMNS
+    + EPHEMERIS_COLUMNS
+    + OPTIONAL_SCALAR_COLUMNS
+    + ONBOARD_COLUMNS
 )
 
 
@@ -51,6 +59,7 @@ class Telemetry:
     mtq: BoolArray | None = None
     temperature_C: FloatArray | None = None
     hk: dict[str, FloatArray] = field(default_factory=dict)
+    onboard_bias_nT: FloatArray | None = None
     extra: dict[str, object] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -91,6 +100,10 @@ class Telemetry:
             if hk[name].shape != (n,):
                 raise ValueError(f"{name} must have shape ({n},)")
         self.hk = hk
+        if self.onboard_bias_nT is not None:
+            self.onboard_bias_nT = np.ascontiguousarray(self.onboard_bias_nT, dtype=np.float64)
+            if self.onboard_bias_nT.shape != (n, 3):
+                raise ValueError(f"onboard_bias_nT must have shape ({n}, 3)")
 
     def __len__(self) -> int:
         return int(self.time_unix.shape[0])
@@ -102,6 +115,16 @@ class Telemetry:
     @property
     def has_ephemeris(self) -> bool:
         return self.r_km is not None
+
+    def raw(self) -> Telemetry:
+        """The raw field ``b_nT + onboard_bias_nT`` (self when nothing was subtracted on board);
+        the result has no ``onboard_bias_nT``."""
+        if self.onboard_bias_nT is None:
+            return self
+        out = self.select(slice(None))
+        out.b_nT = self.b_nT + self.onboard_bias_nT
+        out.onboard_bias_nT = None
+        return out
 
     @property
     def modes_present(self) -> list[str]:
@@ -124,6 +147,7 @@ class Telemetry:
             temperature_C=pick(self.temperature_C),  # type: ignore[arg-type]
             hk={k: v[index] for k, v in self.hk.items()},
             extra=dict(self.extra),
+            onboard_bias_nT=pick(self.onboard_bias_nT),  # type: ignore[arg-type]
         )
 
     @staticmethod
@@ -155,6 +179,7 @@ class Telemetry:
             mtq=cat("mtq"),  # type: ignore[arg-type]
             temperature_C=cat("temperature_C"),  # type: ignore[arg-type]
             hk=_common_hk(ordered),
+            onboard_bias_nT=cat("onboard_bias_nT"),  # type: ignore[arg-type]
         )
         partial = _partial_columns(ordered)
         if partial:

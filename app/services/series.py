@@ -163,7 +163,8 @@ def series(
     acc = Accumulator.over(lo, hi, buckets)
     for tm in corr_svc.iter_pass_slices(factory, plan):
         t = tm.time_unix
-        v = tm.b_nT if quantity == "raw" else plan.correct(t, tm.b_nT, tm.mode)
+        raw = tm.b_nT + corr_svc.onboard_of(plan, tm)
+        v = raw if quantity == "raw" else plan.correct(t, raw, tm.mode)
         if quantity == "residual":
             try:
                 v = v - reference_field_mag_nT(tm, tles, mount)

@@ -5,15 +5,15 @@
 not stored). ``content_hash`` is a sha256 over a canonical serialisation of the columns, so the
 same samples give the same hash whatever the upload format was.
 
-Byte format, version 2 (all integers little-endian; version 1 is the same without ``hk_*``
-columns and is still read)::
+Byte format, version 2 (all integers little-endian; version 1 is the same without ``hk_*`` and
+``ob_*`` columns and is still read)::
 
-    header     magic "MBTC" | u8 version = 1 | u8 flags = 0 | u16 ncols | u64 nrows
+    header     magic "MBTC" | u8 version = 2 | u8 flags = 0 | u16 ncols | u64 nrows
                | u32 directory bytes
     directory  ncols entries, in payload order:
                u8 name length | name (ASCII: time bx by bz mode qw qx qy qz x y z vx vy vz mtq
-               temperature, then the hk_<name> columns sorted by name) | u8 codec | u8 decimals
-               | u8 order | u8 planes | u32 aux
+               temperature ob_x ob_y ob_z, then the hk_<name> columns sorted by name) | u8 codec
+               | u8 decimals | u8 order | u8 planes | u32 aux
                | u64 raw bytes | u64 stored bytes | order x u64 heads
     payloads   one zstandard frame (with content checksum) per column, ``stored bytes`` each
 
@@ -34,7 +34,8 @@ Codecs:
   nlabels x (u32 UTF-8 length, bytes), u64 nruns, nruns x u32 label code, nruns x u64 run length.
 - ``4 BOOL``  ``mtq``: numpy ``packbits`` (big bit order) of the booleans.
 
-Decoding reverses each step; a wrong magic, an unknown version or codec, or a checksum or size
+Version 1 (the same layout without the ``ob_*`` columns) still decodes. Decoding reverses
+each step; a wrong magic, an unknown version or codec, or a checksum or size
 mismatch raises ``ValueError``.
 """
 
@@ -48,7 +49,14 @@ import numpy as np
 import zstandard
 from numpy.typing import NDArray
 
-from calib_core import ALL_COLUMNS, EPHEMERIS_COLUMNS, HK_PREFIX, QUATERNION_COLUMNS, Telemetry
+from calib_core import (
+    ALL_COLUMNS,
+    EPHEMERIS_COLUMNS,
+    HK_PREFIX,
+    ONBOARD_COLUMNS,
+    QUATERNION_COLUMNS,
+    Telemetry,
+)
 
 __all__ = [
     "FORMAT_VERSION",
@@ -61,8 +69,11 @@ __all__ = [
 
 MAGIC = b"MBTC"
 FORMAT_VERSION = 2
-#: versions this module reads
-_READABLE_VERSIONS = (1, 2)
+#: the fixed column names each version may hold (version 2 also any ``hk_<name>``)
+_VERSION_COLUMNS = {
+    1: frozenset(ALL_COLUMNS) - frozenset(ONBOARD_COLUMNS),
+    2: frozenset(ALL_COLUMNS),
+}
 _HEADER = struct.Struct("<4sBBHQI")
 _ENTRY = struct.Struct("<BBBBIQQ")
 _BITS, _DECIMAL, _MODE_RLE, _BOOL = 1, 2, 3, 4
@@ -93,6 +104,9 @@ def _columns(tm: Telemetry) -> dict[str, NDArray[Any]]:
         out["mtq"] = tm.mtq
     if tm.temperature_C is not None:
         out["temperature"] = tm.temperature_C
+    if tm.onboard_bias_nT is not None:
+        for j, c in enumerate(ONBOARD_COLUMNS):
+            out[c] = tm.onboard_bias_nT[:, j]
     ordered = {c: np.ascontiguousarray(out[c]) for c in ALL_COLUMNS if c in out}
     ordered.update({k: np.ascontiguousarray(tm.hk[k]) for k in sorted(tm.hk)})
     return ordered
@@ -116,6 +130,7 @@ def _telemetry(cols: dict[str, NDArray[Any]], n: int) -> Telemetry:
         mtq=cols.get("mtq"),
         temperature_C=cols.get("temperature"),
         hk={k: v for k, v in cols.items() if k.startswith(HK_PREFIX)},
+        onboard_bias_nT=stack(ONBOARD_COLUMNS),
     )
 
 
@@ -332,7 +347,7 @@ def _read_directory(blob: bytes) -> tuple[int, list[dict[str, Any]], int]:
     magic, version, _flags, ncols, n, dir_len = _HEADER.unpack_from(blob, 0)
     if magic != MAGIC:
         raise ValueError("not a magbias sample blob (bad magic)")
-    if version not in _READABLE_VERSIONS:
+    if version not in _VERSION_COLUMNS:
         raise ValueError(f"unsupported sample blob version {version} (this is {FORMAT_VERSION})")
     pos = _HEADER.size
     end = pos + dir_len
@@ -344,6 +359,10 @@ def _read_directory(blob: bytes) -> tuple[int, list[dict[str, Any]], int]:
             raise ValueError("corrupt blob: truncated directory")
         ln = blob[pos]
         name = blob[pos + 1 : pos + 1 + ln].decode("ascii")
+        if name not in _VERSION_COLUMNS[version] and not (
+            version >= 2 and name.startswith(HK_PREFIX)
+        ):
+            raise ValueError(f"corrupt blob: column {name!r} in a version {version} blob")
         pos += 1 + ln
         if pos + _ENTRY.size > end:
             raise ValueError("corrupt blob: truncated directory")

@@ -27,6 +27,7 @@ from starlette.responses import Response
 from app.db.models import ApiKey, UiSession
 from app.db.session import write_session
 from app.db.types import utcnow
+from app.errors import ServiceError
 from app.services import scopes
 from app.services.auth import Principal, active_key, hash_key, principal_of, record_use
 from app.settings import Settings
@@ -58,6 +59,16 @@ class LoginRequiredError(Exception):
     def __init__(self, reason: str = "") -> None:
         super().__init__(reason)
         self.reason = reason
+
+
+class PageError(Exception):
+    """A service error met before the route ran (a spacecraft outside the key's scope):
+    answered with the dashboard's error page, as the route answers one that does not exist."""
+
+    def __init__(self, error: ServiceError, user: UiUser) -> None:
+        super().__init__(error.detail)
+        self.error = error
+        self.user = user
 
 
 class FormTooLargeError(Exception):
@@ -143,8 +154,12 @@ def user_from_request(request: Request) -> UiUser:
         raise LoginRequiredError()
     principal = session_principal(request.app.state.sessionmaker, request.app.state.settings, token)
     request.state.principal = principal
-    scopes.check_path(principal, request.path_params)
-    return UiUser(principal=principal, csrf=csrf_token(token))
+    user = UiUser(principal=principal, csrf=csrf_token(token))
+    try:
+        scopes.check_path(principal, request.path_params)
+    except ServiceError as exc:
+        raise PageError(exc, user) from None
+    return user
 
 
 def _secure(request: Request) -> bool:
