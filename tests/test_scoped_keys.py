@@ -15,10 +15,10 @@ from fastapi.routing import APIRoute
 from fastapi.testclient import TestClient
 
 from app.db.session import write_session
-from app.ui.auth import KEY_COOKIE
 from tests.conftest import bearer, problem_of
 from tests.factories import spacecraft_payload
 from tests.test_bias_factory import make_result, store
+from tests.test_ui_pages import login
 
 API = "/api/v1"
 
@@ -84,8 +84,7 @@ def test_every_spacecraft_route_is_404_for_other_spacecraft(
         # and the same answer as for a spacecraft that does not exist, to an unlimited key
         r0 = client.request(method, _fill(path, 999_999), headers=admin, json={})
         assert r0.status_code in (404, 422), (path, r0.text)
-    cookies = {KEY_COOKIE: key}
-    client.cookies.update(cookies)
+    assert login(client, key).status_code == 303  # a dashboard session of the limited key
     try:
         for method, path in ui:
             r = client.request(method, _fill(path, fleet["other"]), follow_redirects=False)
@@ -122,7 +121,7 @@ def test_lists_jobs_metrics_and_events_show_only_its_spacecraft(
     assert f'spacecraft_id="{fleet["own"]}"' in mine
     assert f'spacecraft_id="{fleet["other"]}"' not in mine
     assert "magbias_jobs{" not in mine  # fleet-wide series are left out
-    client.cookies.set(KEY_COOKIE, key)
+    assert login(client, key).status_code == 303
     try:
         page = client.get("/ui/fleet")
     finally:

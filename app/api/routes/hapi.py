@@ -174,7 +174,21 @@ def _responses(name: str) -> dict[int | str, dict[str, Any]]:
         }
     else:
         content = {"application/json": {"example": _EXAMPLES[name]}}
-    return {200: {"description": "HAPI answer", "content": content}}
+    status = {
+        "description": "a HAPI status object (``status.code`` 14xx: user input, 1500: server)",
+        "content": {
+            "application/json": {
+                "example": {
+                    "HAPI": "3.1",
+                    "status": {"code": 1400, "message": "Bad request - user input error"},
+                }
+            }
+        },
+    }
+    out: dict[int | str, dict[str, Any]] = {200: {"description": "HAPI answer", "content": content}}
+    codes = (400, 401, 404) if name in ("catalog", "info", "data") else (400,)
+    out.update({code: status for code in codes})
+    return out
 
 
 for _handler, _needs_key in (
