@@ -1,7 +1,7 @@
 """magbias service: HTTP API, storage, background jobs, scheduler and command line.
 
 Layers, highest first; a module imports only from layers below its own (the contract is
-``[tool.importlinter]`` in pyproject.toml, checked by tests/test_import_layers.py):
+``[tool.importlinter]`` in pyproject.toml, checked by tests/project/test_import_layers.py):
 
 1. ``cli`` - the ``magbias`` command; ``server`` - ``magbias serve``
 2. ``demo``, ``offline`` - the demo spacecraft, offline estimation and simulation

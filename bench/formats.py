@@ -40,7 +40,7 @@ from app.services.auth import create_key
 from app.settings import Settings
 from app.storage.codec import content_hash, encode_telemetry
 from bench.codec import T0, realistic_day
-from tests.test_bias_factory import make_result, store
+from tests.helpers.estimates import make_result, store
 
 
 def _stats(values: list[float]) -> str:

@@ -20,9 +20,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from app.db.migrate import upgrade_head  # noqa: E402
-from tests.conftest import postgres_schema_url  # noqa: E402
-from tests.fuzz_api import fuzz  # noqa: E402
-from tests.test_fuzz_api import seeded_app  # noqa: E402
+from tests.helpers.databases import postgres_schema_url  # noqa: E402
+from tests.helpers.fuzz import fuzz  # noqa: E402
+from tests.service.test_fuzz_api import seeded_app  # noqa: E402
 
 
 def main() -> int:

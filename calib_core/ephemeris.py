@@ -150,7 +150,8 @@ def propagate(tles: Sequence[Tle], t_unix: ArrayLike) -> tuple[FloatArray, Float
     perigee angular rate) are propagated on the grid and interpolated with 4-point Lagrange
     polynomials; intervals where SGP4 is not smooth (deep-space Lyddane switch, decay) are
     propagated directly. Against raw SGP4 the result differs by < 1 cm and < 0.05 mm/s
-    (measured: ≤ 7 mm and ≤ 0.007 mm/s over Vallado's verification set; tests/test_ephemeris.py).
+    (measured: ≤ 7 mm and ≤ 0.007 mm/s over Vallado's verification set;
+    tests/core/test_ephemeris.py).
     """
     if not tles:
         raise ValueError("propagate needs at least one TLE")

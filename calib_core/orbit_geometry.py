@@ -177,7 +177,7 @@ def _fallback_scatter(
 
 
 #: at most this many samples enter the field-proportional fit (evenly spread over the windows;
-#: 8,000 size the shift to ~1 nT in tests/test_orbit_geometry.py)
+#: 8,000 size the shift to ~1 nT in tests/core/test_orbit_geometry.py)
 _FP_SAMPLES = 8_000
 
 

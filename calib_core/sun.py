@@ -5,7 +5,7 @@ The apparent geocentric Sun (annual aberration included), by Meeus, *Astronomica
 Francou 1988, A&A 202, 309) as truncated in Meeus App. III; converted from the true equinox of
 date to TEME's mean equinox by the equation of the equinoxes (Vallado et al. 2006, AIAA
 2006-6753). Times are Unix seconds UTC (TT = UTC + 69.184 s). Agrees with IAU 2006/2000A to a
-few arcsec over 1990-2050 (tests/test_sun.py). Details: docs/methods_derivations.md, "Solar
+few arcsec over 1990-2050 (tests/core/test_sun.py). Details: docs/methods_derivations.md, "Solar
 ephemeris".
 """
 

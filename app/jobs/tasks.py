@@ -121,4 +121,3 @@ def run_estimation(ctx: TaskContext) -> StoreFn:
         return out
 
     return store_one
-

@@ -128,9 +128,7 @@ def list_views(
     if only is not None:
         q = q.where(Spacecraft.id.in_(list(only)))
     total = session.execute(select(func.count()).select_from(q.subquery())).scalar_one()
-    rows = list(
-        session.execute(q.order_by(Spacecraft.id).limit(limit).offset(offset)).scalars()
-    )
+    rows = list(session.execute(q.order_by(Spacecraft.id).limit(limit).offset(offset)).scalars())
     latest = _latest_tles(session, [sc.id for sc in rows])
     return [SpacecraftView(sc, latest.get(sc.id)) for sc in rows], int(total)
 

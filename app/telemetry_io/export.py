@@ -156,9 +156,7 @@ def _check_samples(
     t = np.asarray(time_unix, dtype=np.float64)
     b = np.asarray(b_nT, dtype=np.float64)
     if t.ndim != 1 or b.shape != (t.shape[0], width):
-        raise ValueError(
-            f"time_unix must be (N,) and b_nT (N, {width}); got {t.shape}, {b.shape}"
-        )
+        raise ValueError(f"time_unix must be (N,) and b_nT (N, {width}); got {t.shape}, {b.shape}")
     _check_time_range(t)
     return t, b
 

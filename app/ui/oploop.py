@@ -40,9 +40,7 @@ EVENTS_POLL_S = 0.5
 EVENTS_KEEPALIVE_S = 15.0
 
 
-def _form_problem(
-    request: Request, user: UiUser, form: dict[str, str] | None
-) -> Response | None:
+def _form_problem(request: Request, user: UiUser, form: dict[str, str] | None) -> Response | None:
     """The error page for a form that cannot be acted on (too large, CSRF, role)."""
     if form is None:
         return error_page(request, 413, "Form too large", "forms are limited to 16 KiB", user)

@@ -1,0 +1,219 @@
+"""The full sensor model on simulated truth: drift polynomial for every method (fixed degree and
+"auto"), housekeeping regressors K, the time shift dt, and what is reported invalid.
+
+Tolerances are the acceptance figures of the model (docs/methods.md, "The full sensor model"):
+epoch bias within 35 nT on a 3-day 30 %-gap set drifting 40 nT/day; within 15 nT and K within
+10 % for a 5 nT/K temperature coefficient over a +-12 K orbital cycle; every valid term honest:
+|error| <= 3 sigma + a 5 nT floor (bias) / 3 sigma (K, dt).
+"""
+
+from __future__ import annotations
+
+from functools import cache
+
+import numpy as np
+import pytest
+
+from calib_core import (
+    EstimationConfig,
+    EstimationInputError,
+    Simulation,
+    SimulationSpec,
+    estimate,
+    schedule_for,
+    simulate,
+    true_bias_at,
+)
+from tests.helpers.sim_cases import START
+
+K_T = np.array([5.0, -5.0, 5.0])
+FLOOR_NT = 5.0
+
+
+@cache
+def _drift_set(schedule: str) -> Simulation:
+    return simulate(
+        SimulationSpec(
+            start_unix=START,
+            hours=72.0,
+            step_s=20.0,
+            gap_fraction=0.3,
+            drift_nT_per_day=(40.0, -40.0, 40.0),
+            schedule=schedule_for(schedule, ep_hours=12.0, sp_hours=12.0),
+            seed=3,
+        )
+    )
+
+
+@cache
+def _temperature_day(time_shift_s: float = 0.0) -> Simulation:
+    return simulate(
+        SimulationSpec(
+            start_unix=START,
+            hours=24.0,
+            step_s=10.0,
+            temperature_amplitude_K=12.0,
+            temperature_coeff_nT_per_K=tuple(K_T),
+            time_shift_s=time_shift_s,
+            seed=7,
+        )
+    )
+
+
+CASES = [
+    ("orbit_geometry", {"orbit_geometry": {"reference_mean": "igrf"}}, "earth"),
+    ("twostep", {}, "earth"),
+    ("attitude_ls", {}, "earth"),
+    ("twostep", {"per_mode": True}, "mixed"),
+    ("attitude_ls", {"per_mode": True}, "mixed"),
+]
+
+
+@pytest.mark.parametrize("degree", [1, "auto"])
+@pytest.mark.parametrize(("method", "extra", "schedule"), CASES)
+def test_drift_for_every_method(method: str, extra: dict, schedule: str, degree: object) -> None:
+    sim = _drift_set(schedule)
+    cfg = EstimationConfig.from_dict({"estimation": {"poly_degree": degree, **extra}})
+    r = estimate(sim.telemetry, [sim.tle], cfg, method=method)
+    assert r.valid_axes.any()
+    err = r.bias_nT - true_bias_at(sim.truth, r.epoch_unix)
+    v = r.valid_axes
+    assert np.all(np.abs(err[v]) <= 35.0), (err, r.sigma_nT)
+    assert np.all(np.abs(err[v]) <= 3.0 * r.sigma_nT[v] + FLOOR_NT)
+    assert r.poly is not None and r.poly.degree == 1  # auto: a linear drift is chosen
+    assert r.poly.t0_unix == r.epoch_unix
+    # the drift rate per second, within 3 sigma of 40 nT/day on valid axes
+    rate = r.poly.coefficients_nT[:, 1] * 86400.0
+    if r.poly.covariance_nT2 is not None:
+        rate_sigma = np.sqrt(r.poly.covariance_nT2[:, 1, 1]) * 86400.0
+        assert np.all(np.abs(rate[v] - np.array([40, -40, 40])[v]) <= 3 * rate_sigma[v] + 2.0)
+    if degree == "auto":
+        sel = r.poly.degree_selection
+        assert sel is not None and sel["chosen"] == 1
+        assert sel["tested"][0]["significant"] and not sel["tested"][1]["significant"]
+        assert "F-test" in sel["test"]
+        assert r.to_dict()["poly"]["degree_selection"]["chosen"] == 1
+
+
+@pytest.mark.parametrize("degree", [1, "auto"])
+def test_model_free_drift_is_honest_on_gappy_data(degree: object) -> None:
+    """mu = zero on 30 % gaps: few whole-orbit windows, so only the along-track axis is valid
+    and its sigma (~140 nT) is wide; the error stays within it."""
+    sim = _drift_set("earth")
+    cfg = EstimationConfig.from_dict({"estimation": {"poly_degree": degree}})
+    r = estimate(sim.telemetry, [sim.tle], cfg, method="orbit_geometry")
+    err = r.bias_nT - true_bias_at(sim.truth, r.epoch_unix)
+    assert r.valid_axes.tolist() == [True, False, False]
+    assert abs(err[0]) <= 3.0 * r.sigma_nT[0] + FLOOR_NT
+
+
+def test_a_constant_on_drifting_data_is_worse_and_says_so() -> None:
+    sim = _drift_set("earth")
+    cfg = EstimationConfig.from_dict({"estimation": {"poly_degree": 0}})
+    r = estimate(sim.telemetry, [sim.tle], cfg, method="attitude_ls")
+    err = r.bias_nT - true_bias_at(sim.truth, r.epoch_unix)
+    assert np.all(np.abs(err) > 35.0)  # a constant lags the drift by ~60 nT
+    assert r.diagnostics["drift_check"]["significant"] == [True, True, True]
+    assert np.all(np.abs(err) <= 3.0 * r.sigma_nT + FLOOR_NT)  # honest through the check
+
+
+@pytest.mark.parametrize("method", ["twostep", "attitude_ls"])
+def test_temperature_regressor(method: str) -> None:
+    sim = _temperature_day()
+    cfg = EstimationConfig.from_dict({"estimation": {"regressors": ["temperature"]}})
+    r = estimate(sim.telemetry, [sim.tle], cfg, method=method)
+    assert r.regressors is not None
+    k = r.regressors["temperature"]
+    # the truth at the estimate's h_ref: b(epoch) at temperature h_ref
+    truth = true_bias_at(sim.truth, r.epoch_unix) + (k["reference"] - 20.0) * K_T
+    err = r.bias_nT - truth
+    assert np.all(r.valid_axes) and np.all(np.abs(err) <= 15.0), err
+    assert np.all(k["valid"])
+    coef, sig = np.array(k["coefficients"]), np.array(k["sigma"])
+    assert np.all(np.abs(coef - K_T) <= 0.1 * np.abs(K_T)), coef
+    assert np.all(np.abs(coef - K_T) <= 3.0 * sig)
+    assert abs(k["reference"] - 20.0) < 1.0  # the mean of a +-12 K sine about 20 degC
+
+
+def test_without_the_regressor_twostep_errs() -> None:
+    sim = _temperature_day()
+    r = estimate(sim.telemetry, [sim.tle], EstimationConfig.from_dict({}), method="twostep")
+    err = r.bias_nT - true_bias_at(sim.truth, r.epoch_unix)
+    assert np.max(np.abs(err)) > 30.0
+
+
+def test_a_regressor_without_variation_is_invalid_not_fitted() -> None:
+    sim = _drift_set("earth")
+    tm = sim.telemetry
+    tm.hk["hk_heater_A"] = np.full(len(tm), 0.25) + 1e-6 * np.sin(np.arange(len(tm)))
+    cfg = EstimationConfig.from_dict(
+        {"estimation": {"regressors": ["hk_heater_A"], "poly_degree": 1}}
+    )
+    try:
+        r = estimate(tm, [sim.tle], cfg, method="attitude_ls")
+    finally:
+        del tm.hk["hk_heater_A"]
+    k = r.regressors["hk_heater_A"]  # type: ignore[index]
+    assert k["valid"] == [False, False, False]
+    assert k["coefficients"] == [0.0, 0.0, 0.0] and "too little variation" in k["reason"]
+    assert np.all(r.valid_axes)  # the bias stays determined
+
+
+def test_a_missing_regressor_column_is_a_clear_error() -> None:
+    sim = _temperature_day()
+    cfg = EstimationConfig.from_dict({"estimation": {"regressors": ["hk_battery_A"]}})
+    with pytest.raises(EstimationInputError, match="hk_battery_A"):
+        estimate(sim.telemetry, [sim.tle], cfg, method="twostep")
+
+
+def test_time_shift_is_recovered() -> None:
+    sim = _temperature_day(time_shift_s=0.3)
+    cfg = EstimationConfig.from_dict(
+        {"estimation": {"regressors": ["temperature"], "attitude_ls": {"time_shift": True}}}
+    )
+    r = estimate(sim.telemetry, [sim.tle], cfg, method="attitude_ls")
+    ts = r.time_shift_s
+    assert ts is not None and ts["valid"]
+    assert abs(ts["value"] - 0.3) <= 3.0 * ts["sigma"] and ts["sigma"] < 0.1, ts
+    assert r.to_dict()["time_shift_s"] == ts
+    off = estimate(sim.telemetry, [sim.tle], cfg.with_method("attitude_ls"), method="twostep")
+    assert off.time_shift_s is None  # twostep has no attitude: no time shift
+
+
+def test_scale_is_reported_with_validity() -> None:
+    sim = simulate(
+        SimulationSpec(start_unix=START, hours=24.0, step_s=10.0, scale=(0.01, -0.005, 0.008))
+    )
+    cfg = EstimationConfig.from_dict({"estimation": {"attitude_ls": {"full": True}}})
+    r = estimate(sim.telemetry, [sim.tle], cfg, method="attitude_ls")
+    assert r.scale is not None
+    D, sig, valid = (np.array(r.scale[k]) for k in ("matrix", "sigma", "valid"))
+    truth = np.diag([0.01, -0.005, 0.008])
+    assert valid.all()
+    assert np.all(np.abs(D - truth) <= 3.0 * sig + 2e-4)
+
+
+def test_housekeeping_columns_parse_from_csv_and_json() -> None:
+    import json
+
+    from app.telemetry_io import parse_pass, write_pass_csv
+    from calib_core import Telemetry
+
+    tm = Telemetry(
+        time_unix=np.arange(5.0) * 10 + START,
+        b_nT=np.full((5, 3), 100.0),
+        mode=np.array(["earth"] * 5),
+        hk={"hk_mtq_x_A": np.arange(5) * 0.1},
+    )
+    csv_back = parse_pass(write_pass_csv(tm), "text/csv")
+    assert np.array_equal(csv_back.hk["hk_mtq_x_A"], tm.hk["hk_mtq_x_A"])
+    body = {
+        "time": tm.time_unix.tolist(),
+        "bx": [100.0] * 5,
+        "by": [100.0] * 5,
+        "bz": [100.0] * 5,
+        "mode": ["earth"] * 5,
+        "hk_battery_A": [1.0, 2.0, 3.0, 4.0, 5.0],
+    }
+    js = parse_pass(json.dumps(body).encode(), "application/json")
+    assert js.hk["hk_battery_A"].tolist() == [1.0, 2.0, 3.0, 4.0, 5.0]
