@@ -159,6 +159,25 @@ class AttitudeLsConfig(CompanionConfig):
     time_shift: bool = False
 
 
+class SelectionConfig(_Section):
+    """``estimation.selection``: quiet-time thresholds; null turns a rule off
+    (calib_core.selection, docs/methods.md "Quiet-time selection")."""
+
+    #: keep samples with Kp <= kp_max (Kp in 0-9, thirds as decimals: 2o = 2.0, 2+ = 2.333)
+    kp_max: float | None = Field(None, ge=0, le=9)
+    #: keep samples with |Dst| <= this (nT)
+    dst_abs_max_nT: float | None = Field(None, gt=0)
+    #: keep samples with |dDst/dt| <= this (nT/h; hour minus previous hour)
+    ddst_dt_max_nT_per_h: float | None = Field(None, gt=0)
+    #: drop samples whose |dipole latitude| exceeds this (deg)
+    exclude_abs_mlat_above_deg: float | None = Field(None, gt=0, le=90)
+
+    @property
+    def active(self) -> bool:
+        """Whether any rule is configured."""
+        return any(v is not None for v in self.model_dump().values())
+
+
 class EstimationSettings(_Section):
     """The numerical keys of the ``estimation`` object."""
 
@@ -175,6 +194,8 @@ class EstimationSettings(_Section):
     regressors: list[str] = Field(default_factory=list)
     #: minimum std of a regressor over the data (its unit) before it is fitted
     regressor_min_std: dict[str, float] = Field(default_factory=dict)
+    #: quiet-time selection by geomagnetic indices and dipole latitude (rules off by default)
+    selection: SelectionConfig = Field(default_factory=SelectionConfig)
     #: magnetorquer-flagged samples: excluded, or kept when torquer currents are regressors
     mtq: Literal["exclude", "regress"] = "exclude"
     #: which determined terms corrected data apply; None: bias+regressors with regressors

@@ -30,6 +30,7 @@ from .frames import (
     sun_pointing_rows,
 )
 from .igrf import igrf_teme
+from .selection import GeomagneticIndices, Selection, select_quiet
 from .sun import sun_unit_teme
 from .telemetry import Telemetry
 from .tle import Tle
@@ -52,12 +53,19 @@ class EstimationInputError(ValueError):
 class Context:
     """Per-estimation geometry; arrays are (N, ...) aligned with the telemetry samples."""
 
-    def __init__(self, tm: Telemetry, tles: Sequence[Tle], config: EstimationConfig) -> None:
+    def __init__(
+        self,
+        tm: Telemetry,
+        tles: Sequence[Tle],
+        config: EstimationConfig,
+        indices: GeomagneticIndices | None = None,
+    ) -> None:
         if len(tm) == 0:
             raise EstimationInputError("no samples to estimate from")
         self.tm = tm
         self.tles = list(tles)
         self.config = config
+        self.indices = indices
         self.mount = config.mount_matrix
         self.t: FloatArray = tm.time_unix
         if not tm.has_ephemeris and not self.tles:
@@ -95,7 +103,7 @@ class Context:
     def subset(self, index: NDArray[np.intp]) -> Context:
         """A context for some of the samples (sorted indices), sharing the geometry computed
         so far (sliced) and the measured white noise of the whole data."""
-        other = Context(self.tm.select(index), self.tles, self.config)
+        other = Context(self.tm.select(index), self.tles, self.config, self.indices)
         other.mount = self.mount
         cached = self.__dict__
         for key in self._PER_SAMPLE:
@@ -103,8 +111,9 @@ class Context:
                 other.__dict__[key] = cached[key][index]
         if "_ephemeris" in cached:
             other.__dict__["_ephemeris"] = tuple(a[index] for a in cached["_ephemeris"])
-        if "noise_nT" in cached:
-            other.__dict__["noise_nT"] = cached["noise_nT"]
+        for key in ("noise_nT", "selection"):
+            if key in cached:
+                other.__dict__[key] = cached[key]
         return other
 
     @property
@@ -174,13 +183,22 @@ class Context:
 
     @cached_property
     def usable(self) -> BoolArray:
-        """Samples any estimator may use: finite, ephemeris ok, magnetorquer off."""
-        ok = self.ephemeris_ok & np.isfinite(self.tm.b_nT).all(axis=1)
+        """Samples any estimator may use: quiet (``estimation.selection``), finite, ephemeris
+        ok, magnetorquer off."""
+        ok = self.selection.keep & self.ephemeris_ok & np.isfinite(self.tm.b_nT).all(axis=1)
         if self.tm.mtq is not None and self.config.mtq == "exclude":
             ok &= ~self.tm.mtq
         if self.config.regressors:
             ok &= np.isfinite(self.regressor_values).all(axis=1)
         return np.asarray(ok, dtype=bool)
+
+    @cached_property
+    def selection(self) -> Selection:
+        """Quiet-time selection over all samples (keep-mask and report; docs/methods.md)."""
+        sel_cfg = self.config.selection
+        r = self.r_km if sel_cfg.exclude_abs_mlat_above_deg is not None else None
+        ok = self.ephemeris_ok if r is not None else None
+        return select_quiet(self.t, r, sel_cfg, self.indices, position_ok=ok)
 
     @cached_property
     def regressor_values(self) -> FloatArray:

@@ -11,6 +11,7 @@ import numpy as np
 from .config import AUTO_MAX_DEGREE, METHODS, EstimationConfig
 from .context import Context, EstimationInputError
 from .result import EstimateResult
+from .selection import GeomagneticIndices
 from .telemetry import Telemetry
 from .tle import Tle
 
@@ -48,6 +49,7 @@ def _run(method: str, ctx: Context) -> EstimateResult:
         from ._drift import with_drift_check
 
         result = with_drift_check(ctx, result, run)
+    result.selection = ctx.selection.report
     return result
 
 
@@ -105,8 +107,10 @@ def estimate(
     config: EstimationConfig,
     method: str | None = None,
     progress: ProgressFn | None = None,
+    indices: GeomagneticIndices | None = None,
 ) -> EstimateResult:
-    """Estimate the bias with one method (default: the configuration's)."""
+    """Estimate the bias with one method (default: the configuration's); ``indices`` feed
+    the quiet-time rules of ``config.selection``."""
     m = method or config.method
     if m == "all":
         raise ValueError("use estimate_all() for method 'all'")
@@ -116,7 +120,7 @@ def estimate(
         )
     say = progress or (lambda _msg: None)
     say(f"preparing geometry for {len(tm)} samples")
-    ctx = Context(tm, tles, config.with_method(m))
+    ctx = Context(tm, tles, config.with_method(m), indices)
     say(f"running {m}")
     return _run(m, ctx)
 
@@ -165,11 +169,12 @@ def estimate_all(
     tles: Sequence[Tle],
     config: EstimationConfig,
     progress: ProgressFn | None = None,
+    indices: GeomagneticIndices | None = None,
 ) -> Comparison:
     """Run every applicable method on the same data (one shared geometry context)."""
     say = progress or (lambda _msg: None)
     say(f"preparing geometry for {len(tm)} samples")
-    base = Context(tm, tles, config)
+    base = Context(tm, tles, config, indices)
     results: dict[str, EstimateResult] = {}
     skipped: dict[str, str] = {}
     applicable = applicable_methods(tm)

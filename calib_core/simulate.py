@@ -4,7 +4,9 @@ TLE -> SGP4 -> IGRF-14 field plus an unmodelled external field, nominal Earth-po
 Sun-pointing (SP) attitudes with jitter, a mode schedule (all EP, all SP, mixed), a bias profile
 (constant, drift polynomial, per mode, temperature and battery-current terms),
 scale/non-orthogonality errors, a magnetometer time-tag shift, white noise, magnetorquer-
-corrupted samples (optionally with their current as a housekeeping column) and data gaps.
+corrupted samples (optionally with their current as a housekeeping column), data gaps and an
+optional geomagnetic storm (the external field grows by ``storm_nT`` for ``storm_hours``, with
+matching Kp and Dst series from :func:`storm_indices`).
 
 Measurement model (magnetometer frame, nT), for the sample tagged t::
 
@@ -101,6 +103,11 @@ class SimulationSpec:
     bias_by_mode_nT: dict[str, ArrayLike] = field(default_factory=dict)
     noise_nT: float = 10.0
     external_nT: float = 25.0
+    #: storm: the external field's amplitude grows by storm_nT (ramps of 1 h at either end)
+    #: from storm_start_h (hours after start) for storm_hours; 0 = no storm
+    storm_nT: float = 0.0
+    storm_start_h: float = 0.0
+    storm_hours: float = 0.0
     jitter_deg: float = 0.02
     mtq_fraction: float = 0.01
     mtq_disturbance_nT: float = 3000.0
@@ -243,6 +250,12 @@ def _truth(
         "mount": mount.tolist(),
         "noise_nT": spec.noise_nT,
         "external_nT": spec.external_nT,
+        "storm": {
+            "amplitude_nT": spec.storm_nT,
+            "start_h": spec.storm_start_h,
+            "hours": spec.storm_hours,
+            "ramp_s": 3600.0,
+        },
         "jitter_deg": spec.jitter_deg,
         "mtq_fraction": spec.mtq_fraction,
         "gap_fraction": spec.gap_fraction,
@@ -321,7 +334,47 @@ def _measured_geometry(
     if np.any(sp):
         rows[sp] = sun_pointing_rows(r[sp], v[sp], sun_unit_teme(tm[sp]))
     rows = np.einsum("nij,njk->nik", jitter, rows)
-    return r, v, rows, igrf_teme(r, tm), external_field_teme(r, tm, spec.external_nT)
+    ext = external_field_teme(r, tm, spec.external_nT)
+    storm = storm_amplitude_nT(spec, tm)
+    if np.any(storm != 0.0):
+        ext = ext + storm[:, None] * external_field_teme(r, tm, 1.0)
+    return r, v, rows, igrf_teme(r, tm), ext
+
+
+def storm_amplitude_nT(spec: SimulationSpec, t_unix: FloatArray) -> FloatArray:
+    """The storm's addition to the external-field amplitude at each time (nT): ``storm_nT``
+    inside the storm, with linear 1 h ramps at its start and end, 0 outside."""
+    if spec.storm_nT == 0.0 or spec.storm_hours <= 0.0:
+        return np.zeros(np.shape(t_unix))
+    t0 = spec.start_unix + spec.storm_start_h * 3600.0
+    t1 = t0 + spec.storm_hours * 3600.0
+    ramp = min(3600.0, 0.5 * (t1 - t0))
+    shape = np.clip(np.minimum(t_unix - t0, t1 - t_unix) / ramp, 0.0, 1.0)
+    return np.asarray(spec.storm_nT * shape, dtype=np.float64)
+
+
+def storm_indices(
+    spec: SimulationSpec,
+) -> tuple[tuple[FloatArray, FloatArray], tuple[FloatArray, FloatArray]]:
+    """Kp (3-hourly) and Dst (hourly) series matching the simulation, stamped at the start of
+    each interval, covering the whole simulated span: ``((t_kp, kp), (t_dst, dst))``.
+
+    Dst of an hour = -(external_nT + the hour's mean storm amplitude), rounded to 1 nT (the
+    uniform part of the simulated external field is what Dst measures); Kp = 1.0 (quiet) in
+    3-h intervals without storm field, else min(9, 4 + peak storm amplitude / 50 nT), rounded
+    to thirds.
+    """
+    hours = int(np.ceil(spec.hours))
+    t_dst = spec.start_unix + 3600.0 * np.arange(hours, dtype=np.float64)
+    fine = t_dst[:, None] + np.linspace(0.0, 3600.0, 61)[None, :]
+    storm = storm_amplitude_nT(spec, fine.ravel()).reshape(fine.shape)
+    dst = -np.round(spec.external_nT + storm.mean(axis=1))
+    slots = int(np.ceil(hours / 3))
+    t_kp = spec.start_unix + 3 * 3600.0 * np.arange(slots, dtype=np.float64)
+    peak = np.zeros(slots)
+    np.maximum.at(peak, np.arange(hours) // 3, storm.max(axis=1))
+    kp = np.where(peak > 0.0, np.minimum(9.0, np.round(3 * (4.0 + peak / 50.0)) / 3), 1.0)
+    return (t_kp, kp), (t_dst, np.asarray(dst, dtype=np.float64))
 
 
 def simulate(spec: SimulationSpec) -> Simulation:
