@@ -18,6 +18,7 @@ from app.api.routes import (
     events,
     hapi,
     health,
+    indices,
     jobs,
     keys,
     passes,
@@ -51,6 +52,7 @@ for _module in (
     audit,
     webhooks,
     events,
+    indices,
 ):
     api_router.include_router(_module.router)
 

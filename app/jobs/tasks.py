@@ -20,6 +20,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from app.db.queue import ClaimedJob
 from app.errors import InvalidInputError, NotFoundError
 from app.services import estimates as est_svc
+from app.services import indices as index_svc
 from app.services import passes as pass_svc
 from app.services import spacecraft as sc_svc
 from app.settings import Settings
@@ -83,6 +84,10 @@ def run_estimation(ctx: TaskContext) -> StoreFn:
         sc_svc.get(s, sc_id)
         tles = sc_svc.tles(s, sc_id)
         tm = pass_svc.load_samples(s, sc_id, t0, t1)
+        indices = None
+        if len(tm) and cfg.estimation.selection.active:
+            span = (float(tm.time_unix.min()), float(tm.time_unix.max()))
+            indices = index_svc.load_for_span(s, *span)
     if len(tm) == 0:
         raise JobInputError(
             f"no samples of spacecraft {sc_id} between {unix_to_iso(t0)} and {unix_to_iso(t1)}"
@@ -90,7 +95,9 @@ def run_estimation(ctx: TaskContext) -> StoreFn:
     ctx.progress(f"estimating ({method}) from {len(tm)} samples")
     alert_sigma = ctx.settings.bias_alert_sigma
     if method == "all":
-        comp = estimate_all(tm, tles, cfg.to_estimation_config("all"), progress=ctx.progress)
+        comp = estimate_all(
+            tm, tles, cfg.to_estimation_config("all"), progress=ctx.progress, indices=indices
+        )
         if not comp.results:
             reasons = "; ".join(f"{k}: {v}" for k, v in comp.skipped.items())
             raise JobInputError(f"no estimator applies to these data ({reasons})")
@@ -107,7 +114,9 @@ def run_estimation(ctx: TaskContext) -> StoreFn:
 
         return store_all
 
-    result = estimate(tm, tles, cfg.to_estimation_config(method), progress=ctx.progress)
+    result = estimate(
+        tm, tles, cfg.to_estimation_config(method), progress=ctx.progress, indices=indices
+    )
 
     def store_one(session: Session) -> dict[str, Any]:
         (row,) = est_svc.store_estimates(session, sc_id, job.id, [result], alert_sigma=alert_sigma)

@@ -26,6 +26,7 @@ ACTIONS: dict[tuple[str, str], str] = {
     ("POST", "/spacecraft/{spacecraft_id}/estimations"): "estimation.start",
     ("POST", "/spacecraft/{spacecraft_id}/bias/approvals"): "approval.create",
     ("POST", "/spacecraft/{spacecraft_id}/bias/approvals/{approval_id}/uplink"): "uplink.record",
+    ("PUT", "/indices/{kind}"): "indices.upload",
     ("POST", "/keys"): "key.create",
     ("DELETE", "/keys/{key_id}"): "key.revoke",
     ("POST", "/webhooks"): "webhook.create",

@@ -73,7 +73,7 @@ _INVALID_PASS_EXAMPLE = {
 }
 
 
-async def _read_body(request: Request, limit: int) -> bytes:
+async def read_body(request: Request, limit: int) -> bytes:
     """The request body, refusing (413) beyond ``limit`` bytes: from Content-Length before
     reading anything, and by counting while streaming (stops reading early)."""
     declared = request.headers.get("content-length")
@@ -142,7 +142,7 @@ async def upload_pass(
 ) -> PassOut:
     t0 = time.perf_counter()
     sensor_range_nT = await run_in_threadpool(_sensor_range, session_factory, spacecraft_id)
-    body = await _read_body(request, settings.max_upload_bytes)
+    body = await read_body(request, settings.max_upload_bytes)
     t1 = time.perf_counter()
     prepared = await run_in_threadpool(
         svc.prepare_pass,
