@@ -94,6 +94,14 @@ def _add_offline_commands(sub: Any) -> None:
         help="estimator (default: the config's, else orbit_geometry)",
     )
     e.add_argument("--config", default=None, metavar="SPACECRAFT.json")
+    for kind, what in (("kp", "Kp (3-hourly)"), ("dst", "Dst (hourly, nT)")):
+        e.add_argument(
+            f"--{kind}",
+            default=None,
+            metavar="FILE",
+            help=f"{what} for estimation.selection: CSV time,value, "
+            + ("or the GFZ Kp text file" if kind == "kp" else "or the Kyoto WDC Dst format"),
+        )
     e.add_argument("--json", action="store_true", help="print the result as JSON on the last line")
     e.add_argument("--quiet", action="store_true", help="no progress output on stderr")
 

@@ -12,10 +12,14 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
+from app.errors import InvalidInputError
+from app.services.indices import parse_upload
 from app.spacecraft_config import SpacecraftConfig
 from calib_core import (
     Comparison,
     EstimateResult,
+    GeomagneticIndices,
+    IndexSeries,
     Telemetry,
     TleError,
     estimate,
@@ -133,6 +137,34 @@ def _print_comparison(cmp: Comparison) -> None:
         print(f"{m}: skipped ({why})")
 
 
+def _read_indices(args: argparse.Namespace, say: _Progress) -> GeomagneticIndices | None:
+    """The --kp and --dst files (None when neither is given)."""
+    series: dict[str, IndexSeries | None] = {"kp": None, "dst": None}
+    for kind in series:
+        path = getattr(args, kind, None)
+        if path is None:
+            continue
+        try:
+            parsed = parse_upload(kind, Path(path).read_bytes())
+        except InvalidInputError as exc:
+            raise ValueError(f"{path}: {exc.detail}") from None
+        series[kind] = IndexSeries.of(kind, parsed.time_unix, parsed.value)
+        say(f"{len(parsed.time_unix)} {kind} value(s) from {path}")
+    if series["kp"] is None and series["dst"] is None:
+        return None
+    return GeomagneticIndices(kp=series["kp"], dst=series["dst"])
+
+
+def _print_selection(selection: dict[str, Any] | None) -> None:
+    for rule, rep in (selection or {}).items():
+        where = "" if rep["applied"] else f", NOT applied on {rep['samples_not_covered']} samples"
+        print(f"selection {rule} = {rep['threshold']:g}: {rep['samples_removed']} removed{where}")
+        for span in rep["removed_spans"]:
+            print(f"  excluded {span['from']} .. {span['to']} ({span['samples']} samples)")
+        for span in rep["not_applied"]:
+            print(f"  not covered {span['from']} .. {span['to']} ({span['samples']} samples)")
+
+
 def estimate_command(args: argparse.Namespace) -> int:
     say = _Progress(args.quiet)
     try:
@@ -145,15 +177,17 @@ def estimate_command(args: argparse.Namespace) -> int:
         say(f"{len(tles)} element set(s) from {args.tle}")
         tm = _read_passes(list(args.passes), cfg_model.sensor_range_nT, say)
         cfg = cfg_model.to_estimation_config()
+        indices = _read_indices(args, say)
         if method == "all":
-            cmp = estimate_all(tm, tles, cfg, progress=say)
+            cmp = estimate_all(tm, tles, cfg, progress=say, indices=indices)
             say("done")
             _print_comparison(cmp)
             out: dict[str, Any] = cmp.to_dict()
         else:
-            res = estimate(tm, tles, cfg, method=method, progress=say)
+            res = estimate(tm, tles, cfg, method=method, progress=say, indices=indices)
             say("done")
             _print_result(res)
+            _print_selection(res.selection)
             out = res.to_dict()
     except (ValueError, TleError, OSError) as exc:
         return _fail(str(exc))
