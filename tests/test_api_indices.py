@@ -25,6 +25,7 @@ from calib_core import (
 )
 from tests.conftest import problem_of
 from tests.factories import spacecraft_payload
+from tests.test_ui_pages import login
 
 CSV = {"Content-Type": "text/csv"}
 KP_URL = "/api/v1/indices/kp"
@@ -172,6 +173,7 @@ def test_storm_day_uploaded_indices_select_the_quiet_remainder(
     admin: dict[str, str],
     operator: dict[str, str],
     viewer: dict[str, str],
+    keys: dict[str, str],
 ) -> None:
     spec = SimulationSpec(
         start_unix=STORM_START,
@@ -224,3 +226,10 @@ def test_storm_day_uploaded_indices_select_the_quiet_remainder(
     err_quiet = float(np.linalg.norm(np.asarray(quiet_r["bias_nT"]) - truth))
     # measured: about 15 nT without selection, about 3 nT on the quiet remainder
     assert err_quiet < err_plain / 2 and err_quiet < 8.0, (err_plain, err_quiet)
+    # the dashboard lists the spans the latest estimate (the quiet one) excluded
+    assert login(client, keys["viewer"]).status_code == 303
+    html = client.get(f"/ui/spacecraft/{sc}").text
+    section = html[html.index('id="selection"') : html.index('id="history"')]
+    assert "<code>dst_abs_max_nT</code>" in section and "<code>kp_max</code>" in section
+    assert "2026-03-20T06:00:00.000Z – 2026-03-20T14:59:30.000Z" in section
+    assert "not applied" not in section

@@ -293,6 +293,8 @@ class SpacecraftPage:
     passes_total: int
     jobs: list[JobRow]
     jobs_active: int
+    #: quiet-time selection of the latest estimate: one row per rule (empty: none configured)
+    selection: list[dict[str, Any]] = field(default_factory=list)
 
 
 def _history_arrays(
@@ -460,7 +462,27 @@ def spacecraft_page(
         passes_total=n_passes,
         jobs=rows,
         jobs_active=sum(1 for r in rows if r.status in ("queued", "running")),
+        selection=selection_rows(None if latest is None else latest.result),
     )
+
+
+def selection_rows(result: dict[str, Any] | None) -> list[dict[str, Any]]:
+    """Per rule of an estimate's ``selection``: threshold, samples removed, whether the index
+    covered the whole span, and the excluded and uncovered spans (times as on the page)."""
+    out = []
+    for rule, rep in ((result or {}).get("selection") or {}).items():
+        out.append(
+            {
+                "rule": rule,
+                "threshold": rep.get("threshold"),
+                "removed": rep.get("samples_removed", 0),
+                "applied": bool(rep.get("applied")),
+                "not_covered": rep.get("samples_not_covered", 0),
+                "spans": [(s["from"], s["to"], s["samples"]) for s in rep.get("removed_spans", [])],
+                "gaps": [(s["from"], s["to"], s["samples"]) for s in rep.get("not_applied", [])],
+            }
+        )
+    return out
 
 
 def epoch_of(cur: dict[str, Any]) -> float | None:
