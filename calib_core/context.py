@@ -111,9 +111,11 @@ class Context:
                 other.__dict__[key] = cached[key][index]
         if "_ephemeris" in cached:
             other.__dict__["_ephemeris"] = tuple(a[index] for a in cached["_ephemeris"])
-        for key in ("noise_nT", "selection"):
-            if key in cached:
-                other.__dict__[key] = cached[key]
+        if "noise_nT" in cached:
+            other.__dict__["noise_nT"] = cached["noise_nT"]
+        if "selection" in cached:
+            whole: Selection = cached["selection"]
+            other.__dict__["selection"] = Selection(keep=whole.keep[index], report=whole.report)
         return other
 
     @property

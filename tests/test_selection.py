@@ -234,3 +234,19 @@ def test_storm_day_selection_removes_the_storm_and_helps(method: str) -> None:
     assert err_quiet < 6.0
     if method == "twostep":
         assert err_plain > 2 * err_quiet
+
+
+def test_subset_of_a_context_keeps_its_selection_aligned() -> None:
+    from calib_core.context import Context
+
+    sim, ind, _spec = _storm_day()
+    cfg = EstimationConfig.from_dict({"estimation": {"selection": QUIET_RULES}})
+    ctx = Context(sim.telemetry, [sim.tle], cfg, ind)
+    keep = ctx.selection.keep
+    half = np.arange(len(sim.telemetry) // 2, len(sim.telemetry), dtype=np.intp)
+    sub = ctx.subset(half)
+    np.testing.assert_array_equal(sub.selection.keep, keep[half])
+    np.testing.assert_array_equal(sub.usable, ctx.usable[half])
+    # a fresh subset (nothing cached) computes the same selection from the indices
+    fresh = Context(sim.telemetry, [sim.tle], cfg, ind).subset(half)
+    np.testing.assert_array_equal(fresh.usable, ctx.usable[half])
