@@ -16,7 +16,7 @@ from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from starlette.requests import Request
 
-from app.api.routes.passes import _read_body
+from app.api.routes.passes import read_body as _read_body
 from app.errors import PayloadTooLargeError
 from app.main import create_app
 from app.settings import Settings
