@@ -161,6 +161,10 @@ def test_gfz_kp_and_kyoto_dst_formats(
     bad = bad[:24] + "  x1" + bad[28:]
     p = problem_of(client.put(DST_URL, content=bad.encode(), headers=operator), 422)
     assert p["errors"][0] == {"row": 1, "field": "hour 2", "message": "'  x1' is not an integer"}
+    bad_month = GFZ_KP.replace("2026 03 20 03.0", "2026 13 20 03.0")
+    p = problem_of(client.put(KP_URL, content=bad_month.encode(), headers=operator), 422)
+    assert (p["errors"][0]["row"], p["errors"][0]["field"]) == (5, "time")
+    assert len(client.get(KP_URL, headers=viewer).json()) == 2  # unchanged
 
 
 STORM_START = iso_to_unix("2026-03-20T00:00:00Z")

@@ -16,8 +16,8 @@ Every error names the row and field (422) and nothing is stored.
 
 from __future__ import annotations
 
-import calendar
 import csv
+import datetime as dt
 import io
 import re
 from dataclasses import dataclass
@@ -32,6 +32,8 @@ from app.errors import InvalidInputError
 from calib_core import (
     INDEX_KINDS,
     INDEX_RANGE,
+    TIME_MAX_UNIX_S,
+    TIME_MIN_UNIX_S,
     GeomagneticIndices,
     IndexSeries,
     parse_time,
@@ -110,9 +112,10 @@ def _parse_gfz_kp(text: str) -> ParsedIndex:
         if len(f) < 8:
             raise _fail(row, "line", "a GFZ Kp line has at least 8 fields (YYYY MM DD hh.h ...)")
         try:
-            y, mo, d = int(f[0]), int(f[1]), int(f[2])
             hour = float(f[3])
-            t = calendar.timegm((y, mo, d, 0, 0, 0)) + hour * 3600.0
+            if not 0.0 <= hour < 24.0:
+                raise ValueError(hour)
+            t = _day_start(int(f[0]), int(f[1]), int(f[2])) + hour * 3600.0
         except (ValueError, OverflowError):
             raise _fail(row, "time", f"{' '.join(f[:4])!r} is not a date and hour") from None
         kp = _number(f[7], row, "Kp")
@@ -136,7 +139,7 @@ def _parse_wdc_dst(text: str) -> ParsedIndex:
             year = int(century + line[3:5])
             month, day = int(line[5:7]), int(line[8:10])
             base = int(line[16:20] or 0) * 100
-            day0 = calendar.timegm((year, month, day, 0, 0, 0))
+            day0 = _day_start(year, month, day)
         except (ValueError, OverflowError):
             raise _fail(row, "date", f"{line[:20]!r} is not a WDC date and base value") from None
         for h in range(24):
@@ -150,6 +153,11 @@ def _parse_wdc_dst(text: str) -> ParsedIndex:
             times.append(float(day0 + 3600 * h))
             values.append(float(base + v))
     return ParsedIndex("dst", times, values, "wdc")
+
+
+def _day_start(year: int, month: int, day: int) -> float:
+    """Unix s of 00:00 UTC of a date (ValueError for an impossible date)."""
+    return dt.datetime(year, month, day, tzinfo=dt.UTC).timestamp()
 
 
 def parse_upload(kind: str, body: bytes) -> ParsedIndex:
@@ -180,6 +188,8 @@ def _validate(p: ParsedIndex) -> None:
     grid = _GRID_S[p.kind]
     seen: dict[float, int] = {}
     for row, (t, v) in enumerate(zip(p.time_unix, p.value, strict=True), start=1):
+        if not TIME_MIN_UNIX_S <= t <= TIME_MAX_UNIX_S:
+            raise _fail(row, "time", f"{t} s is outside the supported time range")
         if not lo <= v <= hi:
             raise _fail(row, "value", f"{v} is outside [{lo}, {hi}] for {p.kind}")
         if abs(t / grid - round(t / grid)) > 1e-9:
