@@ -128,3 +128,11 @@ class RateLimitedError(ServiceError):
     def __init__(self, detail: str, *, retry_after_s: int) -> None:
         super().__init__(detail, extra={"retry_after_s": retry_after_s})
         self.headers = {"Retry-After": str(retry_after_s)}
+
+
+class UploadMemoryBusyError(UnavailableError):
+    """Concurrent uploads hold the upload memory budget (MAGBIAS_UPLOAD_MEMORY_BYTES): try again
+    after ``Retry-After``; nothing was stored."""
+
+    slug = "upload-memory-busy"
+    title = "Upload memory budget in use"

@@ -18,6 +18,7 @@ from app.api.middleware import RequestContextMiddleware
 from app.api.router import API_PREFIX, api_router, root_router
 from app.db.migrate import head_revision
 from app.db.session import engine_for, make_sessionmaker
+from app.services.upload_memory import UploadMemoryBudget, default_budget_bytes
 from app.settings import Settings, get_settings
 from app.ui import install as install_ui
 
@@ -79,6 +80,9 @@ def create_app(
     app.state.engine = engine
     app.state.sessionmaker = make_sessionmaker(engine)
     app.state.head_revision = head_revision()
+    app.state.upload_memory = UploadMemoryBudget(
+        settings.upload_memory_bytes or default_budget_bytes()
+    )
     problems.install(app)
     app.add_middleware(AuditMiddleware)  # inside the request context: reads its request id
     app.add_middleware(RequestContextMiddleware)

@@ -19,6 +19,12 @@ class Settings(BaseSettings):
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=1, le=65535)
     max_upload_bytes: int = Field(512 * 1024 * 1024, gt=0, description="413 above this")
+    upload_memory_bytes: int | None = Field(
+        None,
+        gt=0,
+        description="budget of concurrent upload memory per process (503 beyond it); "
+        "default 2 GiB or half the memory, whichever is less",
+    )
     max_pass_samples: int = Field(10_000_000, gt=0, description="413 above this many rows")
     sensor_range_nT: float = Field(100_000.0, gt=0, description="default |B| limit of a sample")
     quaternion_norm_tolerance: float = Field(1e-3, gt=0)

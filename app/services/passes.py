@@ -11,6 +11,7 @@ and a racing identical upload that hits it is answered with the stored pass.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -74,12 +75,13 @@ def prepare_pass(
     quaternion_tolerance: float,
     max_samples: int,
     max_decoded_bytes: int = 512 << 20,
+    reserve: Callable[[int], None] | None = None,
 ) -> PreparedPass:
     """Parse and validate an upload body (telemetry.md) and encode it for storage.
 
     Raises PassInvalidError (422, naming row/line/column), PayloadTooLargeError (413; also
     when a compressed body decodes to more than ``max_decoded_bytes``) or
-    UnsupportedMediaTypeError (415).
+    UnsupportedMediaTypeError (415). ``reserve``: see ``app.telemetry_io.parse_pass``.
     """
     unsupported = getattr(tio, "UnsupportedContentType", None)
     try:
@@ -90,6 +92,7 @@ def prepare_pass(
             quaternion_tolerance=quaternion_tolerance,
             max_samples=max_samples,
             max_decoded_bytes=max_decoded_bytes,
+            reserve=reserve,
         )
     except tio.PassValidationError as exc:
         raise PassInvalidError(

@@ -41,10 +41,16 @@ is held to the bounds of an uncompressed one. Peak memory during a parse, on top
 (measured): CSV 5.1x the body for a 10 Hz day and 10x at worst (the densest rows,
 ``i,0,0,0,e,0``); JSON 5.5x (one column's Python objects at a time); NPZ and Parquet about 4x
 their decoded size (so at most about 4x ``max_decoded_bytes``); a bomb of either is refused
-from its declared sizes with no measurable allocation.
+from its declared sizes with no measurable allocation. :func:`memory_bound` gives the bound an
+upload reserves from the upload memory budget (``MEMORY_PER_BODY_BYTE``, and for NPZ and
+Parquet ``MEMORY_PER_DECODED_BYTE`` of the declared decoded size, reported through
+``parse_pass(reserve=...)`` before anything is decompressed).
 """
 
 from __future__ import annotations
+
+import math
+from collections.abc import Callable
 
 from calib_core import Telemetry
 
@@ -62,6 +68,7 @@ __all__ = [
     "UnsupportedContentType",
     "iter_samples_csv",
     "iter_samples_json",
+    "memory_bound",
     "parse_pass",
     "write_pass_csv",
 ]
@@ -74,7 +81,30 @@ _CONTENT_TYPES: dict[str, str] = {
     "application/vnd.apache.parquet": "parquet",
     "application/x-parquet": "parquet",
 }
+#: Worst-case peak memory of a parse per byte of body, the body itself included (measured
+#: with bench/upload_memory.py, module docstring, rounded up). NPZ and Parquet: until the
+#: declared decoded size is known (a body stored uncompressed).
+MEMORY_PER_BODY_BYTE: dict[str, float] = {"csv": 11.0, "json": 7.0, "npz": 5.0, "parquet": 7.0}
+#: NPZ and Parquet: peak memory per byte of the declared decoded size (on top of the body).
+MEMORY_PER_DECODED_BYTE: dict[str, float] = {"npz": 4.5, "parquet": 6.0}
 _READERS = {"csv": parse_csv, "json": parse_json, "npz": parse_npz, "parquet": parse_parquet}
+
+
+def _kind(content_type: str) -> str | None:
+    return _CONTENT_TYPES.get(content_type.split(";", 1)[0].strip().lower())
+
+
+def memory_bound(content_type: str, body_bytes: int, decoded_bytes: int = 0) -> int:
+    """Worst-case peak memory (bytes, the body included) of parsing a body of ``body_bytes``
+    of this content type; for NPZ and Parquet also at least the bound from the declared
+    decoded size ``decoded_bytes``. An unsupported type is refused before parsing: the body."""
+    kind = _kind(content_type)
+    if kind is None:
+        return body_bytes
+    bound = MEMORY_PER_BODY_BYTE[kind] * body_bytes
+    if kind in MEMORY_PER_DECODED_BYTE:
+        bound = max(bound, body_bytes + MEMORY_PER_DECODED_BYTE[kind] * decoded_bytes)
+    return math.ceil(bound)
 
 
 def parse_pass(
@@ -85,6 +115,7 @@ def parse_pass(
     quaternion_tolerance: float = 1e-3,
     max_samples: int = 10_000_000,
     max_decoded_bytes: int = 512 << 20,
+    reserve: Callable[[int], None] | None = None,
 ) -> Telemetry:
     """Parse and validate one telemetry pass (telemetry.md; module docstring for the rules).
 
@@ -92,12 +123,22 @@ def parse_pass(
     ``application/x-npz``, ``application/vnd.apache.parquet`` / ``application/x-parquet``;
     parameters such as ``charset`` are ignored. Returns times as float64 Unix seconds (UTC),
     fields in nT (magnetometer frame), quaternions normalised. ``max_decoded_bytes`` bounds
-    what a compressed body (NPZ, Parquet) may decode to (413 above it).
+    what a compressed body (NPZ, Parquet) may decode to (413 above it). ``reserve``: called
+    with :func:`memory_bound` of the declared decoded size of a compressed body before it is
+    decompressed (it may raise to refuse the parse).
     """
-    kind = _CONTENT_TYPES.get(content_type.split(";", 1)[0].strip().lower())
+    kind = _kind(content_type)
     if kind is None:
         raise UnsupportedContentType(
             f"unsupported content type {content_type!r}; use one of {', '.join(_CONTENT_TYPES)}"
         )
-    opts = Options(sensor_range_nT, quaternion_tolerance, max_samples, max_decoded_bytes)
+    size = len(body)
+
+    def on_decoded(decoded_bytes: int) -> None:
+        if reserve is not None:
+            reserve(memory_bound(content_type, size, decoded_bytes))
+
+    opts = Options(
+        sensor_range_nT, quaternion_tolerance, max_samples, max_decoded_bytes, on_decoded
+    )
     return _READERS[kind](bytes(body), opts)

@@ -43,7 +43,9 @@ B_COLUMNS = ("bx", "by", "bz")
 
 class Options:
     """The limits of one parse: sensor range (nT), quaternion norm tolerance, the row limit and
-    the most bytes a compressed or encoded column may decode to (the upload byte limit)."""
+    the most bytes a compressed or encoded column may decode to (the upload byte limit).
+    ``on_decoded``: called with the declared decoded size of a compressed body (NPZ, Parquet)
+    once it passed the limit and before anything is decompressed (it may raise to refuse)."""
 
     def __init__(
         self,
@@ -51,12 +53,18 @@ class Options:
         quaternion_tolerance: float,
         max_samples: int,
         max_decoded_bytes: int = 512 << 20,
+        on_decoded: Callable[[int], None] | None = None,
     ):
         self.sensor_range_nT = float(sensor_range_nT)
         self.quaternion_tolerance = float(quaternion_tolerance)
         self.max_samples = int(max_samples)
         self.max_decoded_bytes = int(max_decoded_bytes)
+        self.on_decoded = on_decoded
 
+    def decoded(self, nbytes: int) -> None:
+        """Report the declared decoded size of a compressed body (see ``on_decoded``)."""
+        if self.on_decoded is not None:
+            self.on_decoded(nbytes)
 
 
 def check_columns(names: Sequence[str], line: int | None) -> None:
@@ -105,7 +113,6 @@ def check_count(n: int, opts: Options, line: int | None = None) -> None:
         raise PassValidationError("the pass has no data rows", line=line)
 
 
-
 def check_lengths(lengths: dict[str, int]) -> int:
     n = lengths["time"]
     for name, ln in lengths.items():
@@ -116,7 +123,6 @@ def check_lengths(lengths: dict[str, int]) -> int:
                 column=name,
             )
     return n
-
 
 
 class Mode:
@@ -243,9 +249,7 @@ def _cell_rules(found: _Findings, cols: dict[str, NDArray[np.float64]], mode: Mo
             bad_labels[code] = f"mode label longer than {MAX_MODE_LABEL} characters"
     if bad_labels:
         codes = mode.codes
-        found.add(
-            2, np.isin(codes, list(bad_labels)), "mode", lambda i: bad_labels[int(codes[i])]
-        )
+        found.add(2, np.isin(codes, list(bad_labels)), "mode", lambda i: bad_labels[int(codes[i])])
 
 
 def _increasing_rule(found: _Findings, t: NDArray[np.float64]) -> None:
@@ -276,8 +280,7 @@ def _quaternion_rule(
         np.abs(qn - 1.0) > opts.quaternion_tolerance,
         ",".join(QUATERNION_COLUMNS),
         lambda i: (
-            f"quaternion norm {qn[i]:.6g} differs from 1 by more than "
-            f"{opts.quaternion_tolerance:g}"
+            f"quaternion norm {qn[i]:.6g} differs from 1 by more than {opts.quaternion_tolerance:g}"
         ),
     )
 
@@ -301,4 +304,3 @@ def first_cell_error(converters: Sequence[Callable[[], None]]) -> None:
             errors.append((e.index, j, e))
     if errors:
         raise min(errors, key=lambda e: (e[0], e[1]))[2]
-

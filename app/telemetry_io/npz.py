@@ -112,6 +112,7 @@ def _declared(zf: zipfile.ZipFile, opts: Options) -> dict[str, zipfile.ZipInfo]:
     total = sum(info.file_size for info in infos)
     if total > opts.max_decoded_bytes:
         raise PassTooLarge(total, opts.max_decoded_bytes, unit="bytes once decompressed")
+    opts.decoded(total)
     return dict(zip(names, infos, strict=True))
 
 

@@ -114,10 +114,9 @@ def parse_parquet(body: bytes, opts: Options) -> Telemetry:
         size = _decoded_size(pf, n)
         if size > opts.max_decoded_bytes:
             raise PassTooLarge(size, opts.max_decoded_bytes, unit="bytes once decompressed")
+        opts.decoded(size)
         text = [f.name for f in pf.schema_arrow if _is_text(f.type)]
         table = pq.ParquetFile(pa.BufferReader(body), read_dictionary=text).read()
     except (pa.ArrowException, OSError) as e:
         raise PassValidationError(f"not a valid Parquet file: {e}") from None
     return convert_columns(names, _Table(table, opts), opts, n)
-
-

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Depends, Query, Request, Response, status
@@ -27,6 +28,8 @@ from app.errors import InvalidInputError, PayloadTooLargeError
 from app.ids import Id
 from app.services import passes as svc
 from app.services import spacecraft as sc_svc
+from app.services.upload_memory import Reservation, UploadMemoryBudget
+from app.telemetry_io import memory_bound
 
 router = APIRouter(prefix="/spacecraft/{spacecraft_id}/passes", tags=["passes"])
 _log = logging.getLogger("magbias.ingest")
@@ -73,9 +76,13 @@ _INVALID_PASS_EXAMPLE = {
 }
 
 
-async def _read_body(request: Request, limit: int) -> bytes:
+async def _read_body(
+    request: Request, limit: int, reserve: Callable[[int], None] | None = None
+) -> bytes:
     """The request body, refusing (413) beyond ``limit`` bytes: from Content-Length before
-    reading anything, and by counting while streaming (stops reading early)."""
+    reading anything, and by counting while streaming (stops reading early). ``reserve`` is
+    called with the byte count to hold memory for: the Content-Length before reading, else the
+    bytes received so far as they grow (it may raise to refuse the body)."""
     declared = request.headers.get("content-length")
     if declared is not None:
         try:
@@ -90,6 +97,8 @@ async def _read_body(request: Request, limit: int) -> bytes:
                 f"the body ({n} bytes) exceeds the limit of {limit} bytes "
                 "(MAGBIAS_MAX_UPLOAD_BYTES)"
             )
+        if reserve is not None:
+            reserve(n)
     chunks: list[bytes] = []
     total = 0
     async for chunk in request.stream():
@@ -98,8 +107,19 @@ async def _read_body(request: Request, limit: int) -> bytes:
             raise PayloadTooLargeError(
                 f"the body exceeds the limit of {limit} bytes (MAGBIAS_MAX_UPLOAD_BYTES)"
             )
+        if reserve is not None and declared is None:
+            reserve(total)
         chunks.append(chunk)
     return b"".join(chunks)
+
+
+def _body_reserve(held: Reservation, content_type: str) -> Callable[[int], None]:
+    """Hold the parse memory bound of a body of ``n`` bytes of ``content_type``."""
+
+    def reserve(n: int) -> None:
+        held.ensure(memory_bound(content_type, n))
+
+    return reserve
 
 
 def _sensor_range(session_factory: sessionmaker[Session], spacecraft_id: int) -> float:
@@ -119,12 +139,15 @@ def _sensor_range(session_factory: sessionmaker[Session], spacecraft_id: int) ->
         "a failure answers 422 problem+json naming row, line and column, and nothing is "
         "stored. Identical content (same content hash) answers 200 with the stored pass; a "
         "pass overlapping a stored pass with different content answers 409 naming it; a body "
-        "over MAGBIAS_MAX_UPLOAD_BYTES answers 413. Role: operator."
+        "over MAGBIAS_MAX_UPLOAD_BYTES answers 413. Each upload holds its worst-case parse "
+        "memory from MAGBIAS_UPLOAD_MEMORY_BYTES while it runs: when concurrent uploads hold "
+        "the budget it answers 503 with `Retry-After` (nothing stored; retry), and 413 when "
+        "the upload alone would exceed it. Role: operator."
     ),
     openapi_extra=_UPLOAD_BODY,
     responses={
         200: {"description": "identical content already stored", "model": PassOut},
-        **problem_responses(401, 403, 404, 409, 413, 415, 429),
+        **problem_responses(401, 403, 404, 409, 413, 415, 429, 503),
         422: {
             "description": "invalid pass",
             "content": {"application/problem+json": {"example": _INVALID_PASS_EXAMPLE}},
@@ -142,22 +165,30 @@ async def upload_pass(
 ) -> PassOut:
     t0 = time.perf_counter()
     sensor_range_nT = await run_in_threadpool(_sensor_range, session_factory, spacecraft_id)
-    body = await _read_body(request, settings.max_upload_bytes)
-    t1 = time.perf_counter()
-    prepared = await run_in_threadpool(
-        svc.prepare_pass,
-        body,
-        request.headers.get("content-type", ""),
-        sensor_range_nT=sensor_range_nT,
-        quaternion_tolerance=settings.quaternion_norm_tolerance,
-        max_samples=settings.max_pass_samples,
-        max_decoded_bytes=settings.max_upload_bytes,
-    )
-    t2 = time.perf_counter()
-    size = len(body)
-    del body
-    p, created = await run_in_threadpool(svc.store_pass, session_factory, spacecraft_id, prepared)
-    t3 = time.perf_counter()
+    content_type = request.headers.get("content-type", "")
+    budget: UploadMemoryBudget = request.app.state.upload_memory
+    with budget.reservation() as held:
+        body = await _read_body(
+            request, settings.max_upload_bytes, _body_reserve(held, content_type)
+        )
+        t1 = time.perf_counter()
+        prepared = await run_in_threadpool(
+            svc.prepare_pass,
+            body,
+            content_type,
+            sensor_range_nT=sensor_range_nT,
+            quaternion_tolerance=settings.quaternion_norm_tolerance,
+            max_samples=settings.max_pass_samples,
+            max_decoded_bytes=settings.max_upload_bytes,
+            reserve=held.ensure,
+        )
+        t2 = time.perf_counter()
+        size = len(body)
+        del body
+        p, created = await run_in_threadpool(
+            svc.store_pass, session_factory, spacecraft_id, prepared
+        )
+        t3 = time.perf_counter()
     _log.info(
         "pass %d of spacecraft %d: %s",
         p.id,
