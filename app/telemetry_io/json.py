@@ -24,6 +24,7 @@ from calib_core import Telemetry
 from .checks import Mode, Options, check_columns, check_count, check_lengths, is_known_column
 from .columns import ColumnSource, convert_columns
 from .errors import CellError, PassTooLarge, PassValidationError, show
+from .json_arrays import read_numbers, read_strings
 from .times import parse_time_strings
 
 _WS = re.compile(r"[ \t\n\r]*")
@@ -108,6 +109,13 @@ class _Column:
         self.values: NDArray[np.float64] | Mode | None = None
         self.error: CellError | None = None
 
+    @classmethod
+    def of(cls, name: str, length: int) -> _Column:
+        """A column array of ``length`` values (read without the decoder)."""
+        col = cls(name, None)
+        col.length, col.type_name = length, "list"
+        return col
+
 
 def _convert(name: str, values: list[Any]) -> NDArray[np.float64] | Mode:
     if name == "time":
@@ -128,9 +136,43 @@ def _screen_length(text: str, idx: int, opts: Options) -> None:
         raise PassTooLarge(commas + 1, opts.max_samples)
 
 
-def _members(text: str, opts: Options) -> list[_Column]:
-    """The top-level members of the object in ``text``, each column converted as it is read.
-    Raises json.JSONDecodeError with the standard decoder's messages."""
+def _fast_member(
+    body: bytes | None, idx: int, key: str, seen: list[_Column]
+) -> tuple[_Column, int] | None:
+    """A known column read by :mod:`.json_arrays` (``body``: the ASCII body, whose offsets are
+    those of the text), and the offset past it; None when the decoder must read it."""
+    if body is None or not body.startswith(b"[", idx):
+        return None
+    if not is_known_column(key) or any(c.name == key for c in seen):
+        return None
+    first = body[idx + 1 : idx + 64].lstrip(b" \t\r\n")[:1]
+    if first == b'"' and key in ("time", "mode"):
+        strings = read_strings(body, idx)
+        if strings is None:
+            return None
+        col = _Column.of(key, len(strings[0]))
+        try:
+            if key == "mode":
+                col.values = Mode.from_arrow(strings[0])
+            else:
+                col.values = parse_time_strings(strings[0])[0] if len(strings[0]) else None
+        except CellError as e:
+            col.error = e
+        return (col, strings[1]) if col.values is not None or col.error is not None else None
+    if first == b'"' or key == "mode":
+        return None
+    numbers = read_numbers(body, idx)
+    if numbers is None:
+        return None
+    col = _Column.of(key, len(numbers[0]))
+    col.values = numbers[0]
+    return col, numbers[1]
+
+
+def _members(text: str, opts: Options, body: bytes | None = None) -> list[_Column]:
+    """The top-level members of the object in ``text``, each column converted as it is read
+    (``body``: the body when it is ASCII, for :func:`_fast_member`). Raises
+    json.JSONDecodeError with the standard decoder's messages."""
 
     def ws(text: str, i: int) -> re.Match[str]:
         m = _WS.match(text, i)
@@ -156,9 +198,14 @@ def _members(text: str, opts: Options) -> list[_Column]:
                 raise json.JSONDecodeError("Expecting ':' delimiter", text, idx)
             idx = ws(text, idx + 1).end()
             _screen_length(text, idx, opts)
-            value, idx = _DECODER.raw_decode(text, idx)
-            out.append(_read_member(key, value, out))
-            del value
+            fast = _fast_member(body, idx, key, out)
+            if fast is not None:
+                out.append(fast[0])
+                idx = fast[1]
+            else:
+                value, idx = _DECODER.raw_decode(text, idx)
+                out.append(_read_member(key, value, out))
+                del value
             idx = ws(text, idx).end()
             if text.startswith(",", idx):
                 idx = ws(text, idx + 1).end()
@@ -222,7 +269,8 @@ def parse_json(body: bytes, opts: Options) -> Telemetry:
     """A columnar JSON pass (package docstring for the rules)."""
     text = _decode_text(body)
     try:
-        members = _members(text, opts)
+        ascii_body = body.isascii() and json.detect_encoding(body) == "utf-8"
+        members = _members(text, opts, body if ascii_body else None)
     except json.JSONDecodeError as e:
         raise PassValidationError(
             f"not valid JSON: {e.msg} (JSON line {e.lineno}, column {e.colno})"
