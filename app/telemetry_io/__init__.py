@@ -38,9 +38,12 @@ commas, the ``.npy`` headers and the Parquet footer (CSV: while reading); ``max_
 directory; ``.npy`` shape and dtype against the member's size; Parquet page sizes with 8 bytes
 a row for numeric columns; string dictionaries before they are expanded), so a compressed body
 is held to the bounds of an uncompressed one. Peak memory during a parse, on top of the body
-(measured): CSV 5.1x the body for a 10 Hz day and 10x at worst (the densest rows,
-``i,0,0,0,e,0``); JSON 5.5x (one column's Python objects at a time); NPZ and Parquet about 4x
-their decoded size (so at most about 4x ``max_decoded_bytes``); a bomb of either is refused
+(measured, largest of three runs): CSV 5.0x the body for a 10 Hz day and 9.9x at worst (the
+densest rows, ``i,0,0,0,e,0``); JSON 4.6x for a 10 Hz day and 4.3x for arrays of ``0.0``
+(flat arrays of numbers and unescaped strings are read from the bytes by :mod:`.json_arrays`;
+other arrays with the standard decoder, one column's Python objects at a time, 5.3x); NPZ and
+Parquet about 4.0x and 4.6x their declared decoded size (so at most about 4-5x
+``max_decoded_bytes``); a bomb of either is refused
 from its declared sizes with no measurable allocation. :func:`memory_bound` gives the bound an
 upload reserves from the upload memory budget (``MEMORY_PER_BODY_BYTE``, and for NPZ and
 Parquet ``MEMORY_PER_DECODED_BYTE`` of the declared decoded size, reported through

@@ -1,11 +1,13 @@
 """Columnar JSON passes: one object of columns, ``{"time": [...], "bx": [...], ...}``.
 
-The object is read one column at a time (the key, then that column's array with the standard
-``json`` decoder), and each array is converted to numpy before the next is decoded, so the
-Python objects of only one column are alive at once. Before a numeric column is decoded its
-commas are counted: an array of more values than the row limit answers 413 without being
-built. Nesting deeper than the interpreter's recursion limit (``[[[[...``) is an invalid
-pass, not a crash. A syntax error anywhere is reported first, then the structure, then cells.
+The object is read one column at a time (the key, then that column's array: from the bytes by
+:mod:`.json_arrays` when it is a flat array of numbers or of unescaped strings in an ASCII
+body, else with the standard ``json`` decoder), and each array is converted to numpy before
+the next is decoded, so the Python objects of only one column are alive at once. Before a
+numeric column is decoded its commas are counted: an array of more values than the row limit
+answers 413 without being built. Nesting deeper than the interpreter's recursion limit
+(``[[[[...``) is an invalid pass, not a crash. A syntax error anywhere is reported first, then
+the structure, then cells.
 """
 
 from __future__ import annotations
