@@ -44,7 +44,9 @@ B_COLUMNS = ("bx", "by", "bz")
 
 class Options:
     """The limits of one parse: sensor range (nT), quaternion norm tolerance, the row limit and
-    the most bytes a compressed or encoded column may decode to (the upload byte limit)."""
+    the most bytes a compressed or encoded column may decode to (the upload byte limit).
+    ``on_decoded``: called with the declared decoded size of a compressed body (NPZ, Parquet)
+    once it passed the limit and before anything is decompressed (it may raise to refuse)."""
 
     def __init__(
         self,
@@ -52,11 +54,18 @@ class Options:
         quaternion_tolerance: float,
         max_samples: int,
         max_decoded_bytes: int = 512 << 20,
+        on_decoded: Callable[[int], None] | None = None,
     ):
         self.sensor_range_nT = float(sensor_range_nT)
         self.quaternion_tolerance = float(quaternion_tolerance)
         self.max_samples = int(max_samples)
         self.max_decoded_bytes = int(max_decoded_bytes)
+        self.on_decoded = on_decoded
+
+    def decoded(self, nbytes: int) -> None:
+        """Report the declared decoded size of a compressed body (see ``on_decoded``)."""
+        if self.on_decoded is not None:
+            self.on_decoded(nbytes)
 
 
 def check_columns(names: Sequence[str], line: int | None) -> None:
