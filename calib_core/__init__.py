@@ -24,6 +24,7 @@ from .context import EstimationInputError, reference_field_mag_nT
 from .ephemeris import make_tle, propagate, raan_for_ltan_deg, sun_synchronous_inclination_deg
 from .estimate import Comparison, applicable_methods, estimate, estimate_all
 from .igrf import dipole_axis_ecef, igrf_ecef, igrf_spherical, igrf_teme
+from .oem import Oem, OemError, OemSegment, oem_from_teme, parse_oem, write_oem_kvn
 from .omm import (
     OmmElements,
     OmmError,
@@ -81,6 +82,9 @@ __all__ = [
     "EstimationInputError",
     "EstimationSettings",
     "ModeBias",
+    "Oem",
+    "OemError",
+    "OemSegment",
     "OmmElements",
     "OmmError",
     "OrbitGeometryConfig",
@@ -103,6 +107,8 @@ __all__ = [
     "iso_to_unix",
     "make_tle",
     "mount_matrix",
+    "oem_from_teme",
+    "parse_oem",
     "parse_omm",
     "parse_omm_records",
     "parse_omm_text",
@@ -119,4 +125,5 @@ __all__ = [
     "true_bias_at",
     "unix_to_iso",
     "unix_to_iso_array",
+    "write_oem_kvn",
 ]

@@ -123,7 +123,7 @@ def _diagnostics(ctx: Context, fit: Fit, groups: _Groups) -> dict[str, Any]:
     diag: dict[str, Any] = {
         "frame": "magnetometer",
         "attitude": "quaternions" if ctx.tm.has_quaternions else "nominal",
-        "ephemeris": "telemetry" if ctx.tm.has_ephemeris else "tle",
+        "ephemeris": ctx.ephemeris_kinds,
         "decimation": {
             "max_rate_Hz": 1.0 / blocks.block_s,
             "block_s": blocks.block_s,

@@ -2,8 +2,8 @@
 
 Everything is computed once per estimation, vectorised over all samples, and cached:
 
-- ephemeris from the pass's own x..vz columns when present, else SGP4 from the TLE nearest in
-  epoch to each sample;
+- ephemeris per sample from the pass's own x..vz columns, else an OEM covering the sample,
+  else SGP4 from the TLE nearest in epoch (:mod:`calib_core._ephemeris_sources`);
 - attitude (rows = body axes in ECI, ``v_body = rows @ v_eci``) from the measured quaternions
   when present, else the nominal attitude of each sample's mode (EP: LVLH; SP: docs/methods.md);
 - the IGRF-14 field in ECI, evaluated on a decimated grid (<= 10 s spacing) and interpolated
@@ -21,8 +21,9 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.interpolate import CubicSpline
 
+from ._ephemeris_sources import ephemeris_states, source_spans
+from ._oem_model import Oem
 from .config import EstimationConfig
-from .ephemeris import propagate
 from .frames import (
     lvlh_rows,
     matvec,
@@ -52,17 +53,25 @@ class EstimationInputError(ValueError):
 class Context:
     """Per-estimation geometry; arrays are (N, ...) aligned with the telemetry samples."""
 
-    def __init__(self, tm: Telemetry, tles: Sequence[Tle], config: EstimationConfig) -> None:
+    def __init__(
+        self,
+        tm: Telemetry,
+        tles: Sequence[Tle],
+        config: EstimationConfig,
+        oems: Sequence[Oem] = (),
+    ) -> None:
         if len(tm) == 0:
             raise EstimationInputError("no samples to estimate from")
         self.tm = tm
         self.tles = list(tles)
+        self.oems = list(oems)
         self.config = config
         self.mount = config.mount_matrix
         self.t: FloatArray = tm.time_unix
-        if not tm.has_ephemeris and not self.tles:
+        if not tm.has_ephemeris and not self.tles and not self.oems:
             raise EstimationInputError(
-                "no ephemeris: give the spacecraft a TLE or upload passes with x..vz columns"
+                "no ephemeris: give the spacecraft a TLE or an OEM, or upload passes with "
+                "x..vz columns"
             )
 
     def with_config(self, config: EstimationConfig) -> Context:
@@ -95,14 +104,15 @@ class Context:
     def subset(self, index: NDArray[np.intp]) -> Context:
         """A context for some of the samples (sorted indices), sharing the geometry computed
         so far (sliced) and the measured white noise of the whole data."""
-        other = Context(self.tm.select(index), self.tles, self.config)
+        other = Context(self.tm.select(index), self.tles, self.config, self.oems)
         other.mount = self.mount
         cached = self.__dict__
         for key in self._PER_SAMPLE:
             if key in cached:
                 other.__dict__[key] = cached[key][index]
         if "_ephemeris" in cached:
-            other.__dict__["_ephemeris"] = tuple(a[index] for a in cached["_ephemeris"])
+            r, v, ok, src, labels = cached["_ephemeris"]
+            other.__dict__["_ephemeris"] = (r[index], v[index], ok[index], src[index], labels)
         if "noise_nT" in cached:
             other.__dict__["noise_nT"] = cached["noise_nT"]
         return other
@@ -119,13 +129,23 @@ class Context:
         return np.asarray(np.einsum("ij,nj->ni", self.mount, self.tm.b_nT), dtype=np.float64)
 
     @cached_property
-    def _ephemeris(self) -> tuple[FloatArray, FloatArray, BoolArray]:
-        if self.tm.r_km is not None and self.tm.v_km_s is not None:
-            r, v = self.tm.r_km, self.tm.v_km_s
-            ok = np.asarray(np.isfinite(r).all(axis=1) & np.isfinite(v).all(axis=1), dtype=bool)
-            return r, v, ok
-        r, v, ok = propagate(self.tles, self.t)
-        return r, v, ok
+    def _ephemeris(
+        self,
+    ) -> tuple[FloatArray, FloatArray, BoolArray, NDArray[np.intp], list[str]]:
+        return ephemeris_states(self.tm, self.tles, self.oems)
+
+    @property
+    def ephemeris_kinds(self) -> str:
+        """The kinds of ephemeris used, joined by '+' (``telemetry``, ``oem``, ``tle``, ...)."""
+        _, _, _, src, labels = self._ephemeris
+        used = [labels[int(i)].split(":", 1)[0] for i in np.unique(src[src >= 0])]
+        return "+".join(dict.fromkeys(used)) or "none"
+
+    @property
+    def ephemeris_sources(self) -> list[dict[str, str]]:
+        """``[{from, to, source}]``: which ephemeris served each stretch of samples."""
+        _, _, _, src, labels = self._ephemeris
+        return source_spans(self.t, src, labels)
 
     @property
     def r_km(self) -> FloatArray:
@@ -323,20 +343,17 @@ def _igrf_interpolated(t: FloatArray, r_km: FloatArray) -> FloatArray:
 
 
 def reference_field_mag_nT(
-    tm: Telemetry, tles: Sequence[Tle], mount: NDArray[np.float64]
+    tm: Telemetry, tles: Sequence[Tle], mount: NDArray[np.float64], oems: Sequence[Oem] = ()
 ) -> FloatArray:
     """IGRF-14 (N, 3) in the magnetometer frame at each sample, from the measured attitude
-    (quaternions) and the pass's own ephemeris, else SGP4 from the TLEs; NaN where SGP4
-    fails. ``mount``: v_body = mount @ v_mag. The field is evaluated as in :class:`Context`
-    (<= 10 s grid and cubic splines)."""
+    (quaternions) and the ephemeris of :class:`Context` (x..vz columns, else an OEM, else
+    SGP4 from the TLEs); NaN where none serves. ``mount``: v_body = mount @ v_mag. The field
+    is evaluated as in :class:`Context` (<= 10 s grid and cubic splines)."""
     if tm.quat_wxyz is None:
         raise EstimationInputError("the reference field in the magnetometer frame needs qw..qz")
-    if tm.r_km is not None and tm.v_km_s is not None:
-        r, ok = tm.r_km, np.isfinite(tm.r_km).all(axis=1)
-    elif tles:
-        r, _v, ok = propagate(tles, tm.time_unix)
-    else:
+    if tm.r_km is None and not tles and not oems:
         raise EstimationInputError("no ephemeris: give the spacecraft a TLE or x..vz columns")
+    r, _v, ok, _src, _labels = ephemeris_states(tm, tles, oems)
     out = np.full((len(tm), 3), np.nan)
     idx = np.flatnonzero(ok & np.isfinite(tm.quat_wxyz).all(axis=1))
     if idx.size == 0:

@@ -141,6 +141,25 @@ def _propagate_one(satrec: Satrec, t: FloatArray) -> tuple[FloatArray, FloatArra
     return r, v, ok
 
 
+def _nearest_ranks(tles: Sequence[Tle], t: FloatArray) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Element sets sorted by epoch (``order``) and, per time, the rank in ``order`` of the
+    nearest epoch (ties: the earlier)."""
+    epochs = np.array([e.epoch_unix for e in tles])
+    order = np.argsort(epochs, kind="stable")
+    midpoints = 0.5 * (epochs[order][1:] + epochs[order][:-1])
+    rank = np.searchsorted(midpoints, t, side="left")
+    return order, rank
+
+
+def nearest_element_set(tles: Sequence[Tle], t_unix: ArrayLike) -> NDArray[np.intp]:
+    """(N,) index into ``tles`` of the element set :func:`propagate` uses at each time."""
+    if not tles:
+        raise ValueError("nearest_element_set needs at least one TLE")
+    order, rank = _nearest_ranks(tles, _times(t_unix))
+    out: NDArray[np.intp] = order[rank]
+    return out
+
+
 def propagate(tles: Sequence[Tle], t_unix: ArrayLike) -> tuple[FloatArray, FloatArray, BoolArray]:
     """TEME position (N, 3) km, velocity (N, 3) km/s and ``ok`` (N,) from SGP4 (WGS-72).
 
@@ -162,10 +181,7 @@ def propagate(tles: Sequence[Tle], t_unix: ArrayLike) -> tuple[FloatArray, Float
         raise ValueError("t_unix must be finite")
     if len(tles) == 1:
         return _propagate_one(tles[0].satrec, t)
-    epochs = np.array([e.epoch_unix for e in tles])
-    order = np.argsort(epochs, kind="stable")
-    midpoints = 0.5 * (epochs[order][1:] + epochs[order][:-1])
-    rank = np.searchsorted(midpoints, t, side="left")  # index of the nearest epoch in `order`
+    order, rank = _nearest_ranks(tles, t)
     if np.all(rank[1:] >= rank[:-1]):  # times in order: one contiguous run per element set
         cuts = np.flatnonzero(np.diff(rank)) + 1
         runs = zip(np.r_[0, cuts], np.r_[cuts, n], strict=True)

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from ._oem_model import Oem
 from .config import AUTO_MAX_DEGREE, METHODS, EstimationConfig
 from .context import Context, EstimationInputError
 from .result import EstimateResult
@@ -105,8 +106,13 @@ def estimate(
     config: EstimationConfig,
     method: str | None = None,
     progress: ProgressFn | None = None,
+    oems: Sequence[Oem] = (),
 ) -> EstimateResult:
-    """Estimate the bias with one method (default: the configuration's)."""
+    """Estimate the bias with one method (default: the configuration's).
+
+    Positions per sample: the passes' x..vz columns, else an OEM of ``oems`` covering the
+    sample (first match), else SGP4 from the nearest element set of ``tles``; the result's
+    ``ephemeris_sources`` says which served which stretch."""
     m = method or config.method
     if m == "all":
         raise ValueError("use estimate_all() for method 'all'")
@@ -116,9 +122,11 @@ def estimate(
         )
     say = progress or (lambda _msg: None)
     say(f"preparing geometry for {len(tm)} samples")
-    ctx = Context(tm, tles, config.with_method(m))
+    ctx = Context(tm, tles, config.with_method(m), oems)
     say(f"running {m}")
-    return _run(m, ctx)
+    result = _run(m, ctx)
+    result.ephemeris_sources = ctx.ephemeris_sources
+    return result
 
 
 @dataclass
@@ -165,11 +173,13 @@ def estimate_all(
     tles: Sequence[Tle],
     config: EstimationConfig,
     progress: ProgressFn | None = None,
+    oems: Sequence[Oem] = (),
 ) -> Comparison:
-    """Run every applicable method on the same data (one shared geometry context)."""
+    """Run every applicable method on the same data (one shared geometry context; the
+    ephemeris as in :func:`estimate`)."""
     say = progress or (lambda _msg: None)
     say(f"preparing geometry for {len(tm)} samples")
-    base = Context(tm, tles, config)
+    base = Context(tm, tles, config, oems)
     results: dict[str, EstimateResult] = {}
     skipped: dict[str, str] = {}
     applicable = applicable_methods(tm)
@@ -183,6 +193,7 @@ def estimate_all(
         ctx = base.with_config(config.with_method(m))
         try:
             results[m] = _run(m, ctx)
+            results[m].ephemeris_sources = ctx.ephemeris_sources
         except EstimationInputError as exc:
             skipped[m] = str(exc)
     return Comparison(results=results, skipped=skipped)

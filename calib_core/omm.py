@@ -19,7 +19,7 @@ import re
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 from sgp4 import exporter
 from sgp4 import omm as sgp4_omm
@@ -95,6 +95,7 @@ class OmmElements(Tle):
 
     catalog_number: int = 0
     element_set_no: int | None = None
+    KIND: ClassVar[str] = "omm"
     fields: Mapping[str, str] = field(default_factory=dict, hash=False, compare=False)
 
     @property

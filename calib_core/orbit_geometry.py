@@ -513,7 +513,7 @@ def estimate_orbit_geometry(ctx: Context) -> EstimateResult:
         "field_proportional": fp_diag,
         "orbit_period_s": period,
         "attitude": "quaternions" if ctx.tm.has_quaternions else "nominal",
-        "ephemeris": "telemetry" if ctx.tm.has_ephemeris else "tle",
+        "ephemeris": ctx.ephemeris_kinds,
         "reference_mean": og.reference_mean,
     }
     if not used_windows:

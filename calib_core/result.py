@@ -130,6 +130,9 @@ class EstimateResult:
     time_shift_s: dict[str, Any] | None = None
     #: contract v2: {rule: {samples_removed, applied}}
     selection: dict[str, Any] | None = None
+    #: contract v2: [{from, to, source}] per stretch of samples, source ``telemetry``,
+    #: ``oem:<id>``, ``tle:<id>`` or ``omm:<id>`` (calib_core.context)
+    ephemeris_sources: list[dict[str, str]] = field(default_factory=list)
 
     @property
     def epoch_unix(self) -> float:
@@ -196,6 +199,7 @@ class EstimateResult:
             "scale": self.scale,
             "time_shift_s": self.time_shift_s,
             "selection": self.selection,
+            "ephemeris_sources": list(self.ephemeris_sources),
             "diagnostics": self.diagnostics,
         }
 
@@ -240,6 +244,7 @@ class EstimateResult:
             scale=d.get("scale"),
             time_shift_s=d.get("time_shift_s"),
             selection=d.get("selection"),
+            ephemeris_sources=list(d.get("ephemeris_sources") or []),
         )
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import ClassVar
 
 from sgp4.api import WGS72, Satrec
 
@@ -36,6 +37,15 @@ class Tle:
     line2: str
     satrec: Satrec
     name: str | None = None
+    #: how results name this element set in ``ephemeris_sources`` (e.g. ``tle:12``, the
+    #: service's record id); without it, ``<kind>:<catalogue number>@<epoch>``
+    source: str | None = None
+
+    KIND: ClassVar[str] = "tle"
+
+    @property
+    def label(self) -> str:
+        return self.source or f"{self.KIND}:{self.norad_id}@{self.epoch_iso}"
 
     @property
     def norad_id(self) -> int:
