@@ -83,9 +83,18 @@ def _add_offline_commands(sub: Any) -> None:
     e.add_argument("passes", nargs="+", metavar="PASS.csv")
     e.add_argument(
         "--tle",
-        required=True,
+        default=None,
         metavar="TLE_FILE",
-        help="TLE file (2 or 3 line sets) or CCSDS OMM file (JSON, XML or KVN)",
+        help="TLE file (2 or 3 line sets) or CCSDS OMM file (JSON, XML or KVN); required "
+        "unless --oem is given",
+    )
+    e.add_argument(
+        "--oem",
+        action="append",
+        default=None,
+        metavar="OEM_FILE",
+        help="CCSDS OEM ephemeris (KVN or XML; repeatable): used where it covers a sample, in "
+        "preference to the TLE (the passes' x..vz columns come first)",
     )
     e.add_argument(
         "--method",

@@ -65,6 +65,11 @@ class InvalidTleError(InvalidInputError):
     title = "Invalid TLE"
 
 
+class InvalidEphemerisError(InvalidInputError):
+    slug = "invalid-ephemeris"
+    title = "Invalid ephemeris"
+
+
 class PassInvalidError(ServiceError):
     """A pass that breaks a rule of telemetry.md; ``errors`` lists ``{row, line, column,
     message}``."""

@@ -16,12 +16,16 @@ from app.spacecraft_config import SpacecraftConfig
 from calib_core import (
     Comparison,
     EstimateResult,
+    OemError,
     Telemetry,
+    Tle,
     TleError,
     estimate,
     estimate_all,
     iso_to_unix,
+    parse_oem,
     parse_orbit_text,
+    unix_to_iso,
 )
 
 
@@ -112,6 +116,8 @@ def _print_result(res: EstimateResult) -> None:
     if not any(d["valid_axes"]):
         reason = d.get("diagnostics", {}).get("reason")
         print("no axis is determined by these data" + (f": {reason}" if reason else ""))
+    for span in d.get("ephemeris_sources") or []:
+        print(f"ephemeris {span['source']}: {span['from']} .. {span['to']}")
     print("(values in parentheses are invalid axes: information only, never applied)")
 
 
@@ -138,24 +144,35 @@ def estimate_command(args: argparse.Namespace) -> int:
     try:
         cfg_model = _load_config(args.config)
         method = args.method or cfg_model.estimation.method
+        oem_files = list(args.oem or [])
+        if not args.tle and not oem_files:
+            return _fail("give --tle FILE or --oem FILE (or both)")
+        tles: list[Tle] = []
+        if args.tle:
+            try:
+                tles = parse_orbit_text(Path(args.tle).read_text())
+            except OSError as exc:
+                return _fail(f"cannot read TLE file: {exc}")
+            say(f"{len(tles)} element set(s) from {args.tle}")
         try:
-            tles = parse_orbit_text(Path(args.tle).read_text())
+            oems = [parse_oem(Path(f).read_text(), source=f"oem:{Path(f).name}") for f in oem_files]
         except OSError as exc:
-            return _fail(f"cannot read TLE file: {exc}")
-        say(f"{len(tles)} element set(s) from {args.tle}")
+            return _fail(f"cannot read OEM file: {exc}")
+        for f, oem in zip(oem_files, oems, strict=True):
+            say(f"ephemeris {unix_to_iso(oem.start_unix)} .. {unix_to_iso(oem.end_unix)} from {f}")
         tm = _read_passes(list(args.passes), cfg_model.sensor_range_nT, say)
         cfg = cfg_model.to_estimation_config()
         if method == "all":
-            cmp = estimate_all(tm, tles, cfg, progress=say)
+            cmp = estimate_all(tm, tles, cfg, progress=say, oems=oems)
             say("done")
             _print_comparison(cmp)
             out: dict[str, Any] = cmp.to_dict()
         else:
-            res = estimate(tm, tles, cfg, method=method, progress=say)
+            res = estimate(tm, tles, cfg, method=method, progress=say, oems=oems)
             say("done")
             _print_result(res)
             out = res.to_dict()
-    except (ValueError, TleError, OSError) as exc:
+    except (ValueError, TleError, OemError, OSError) as exc:
         return _fail(str(exc))
     if args.json:
         print(json.dumps(out, separators=(",", ":")))

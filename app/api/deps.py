@@ -177,6 +177,8 @@ Operator = Annotated[Principal, Depends(require_role("operator"))]
 Admin = Annotated[Principal, Depends(require_role("admin"))]
 
 MAX_PAGE = 1000
+
+
 #: the largest id (ids are 64-bit): a larger one answers 422, a smaller unknown one 404
 class Page:
     """``limit`` (default 100, max 1000) and ``offset`` query parameters."""

@@ -14,6 +14,7 @@ from app.api.routes import (
     audit,
     bias,
     corrected,
+    ephemerides,
     estimations,
     events,
     hapi,
@@ -40,6 +41,7 @@ api_router = APIRouter(lifespan=_database_metrics)
 for _module in (
     health,
     spacecraft,
+    ephemerides,
     passes,
     keys,
     estimations,

@@ -5,6 +5,7 @@ Importing the package registers every table on ``Base.metadata``; the models are
 
 from app.db.base import Base
 from app.db.current_models import CURRENT_SLOTS, CurrentBiasSlot
+from app.db.ephemeris_models import EphemerisRecord
 from app.db.jobs_models import JOB_STATES, Estimate, Job
 from app.db.models import ApiKey, Pass, PassData, Spacecraft, TleRecord
 from app.db.oploop_models import (
@@ -25,6 +26,7 @@ __all__ = [
     "Base",
     "BiasApproval",
     "CurrentBiasSlot",
+    "EphemerisRecord",
     "Estimate",
     "Event",
     "Job",

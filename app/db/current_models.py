@@ -29,8 +29,6 @@ class CurrentBiasSlot(Base):
     )
     #: ``latest``, ``x``, ``y`` or ``z``
     slot: Mapped[str] = mapped_column(String(8), primary_key=True)
-    estimate_id: Mapped[int] = mapped_column(
-        BigId, ForeignKey("estimates.id", ondelete="CASCADE")
-    )
+    estimate_id: Mapped[int] = mapped_column(BigId, ForeignKey("estimates.id", ondelete="CASCADE"))
     #: the estimate's epoch (Unix s UTC), to compare a newly stored estimate without a join
     epoch_unix: Mapped[float] = mapped_column(Double)

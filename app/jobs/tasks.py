@@ -19,6 +19,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from app.db.queue import ClaimedJob
 from app.errors import InvalidInputError, NotFoundError
+from app.services import ephemerides as eph_svc
 from app.services import estimates as est_svc
 from app.services import passes as pass_svc
 from app.services import spacecraft as sc_svc
@@ -82,6 +83,7 @@ def run_estimation(ctx: TaskContext) -> StoreFn:
     with ctx.factory() as s:
         sc_svc.get(s, sc_id)
         tles = sc_svc.tles(s, sc_id)
+        oems = eph_svc.oems_for(s, sc_id, t0, t1)
         tm = pass_svc.load_samples(s, sc_id, t0, t1)
     if len(tm) == 0:
         raise JobInputError(
@@ -90,7 +92,9 @@ def run_estimation(ctx: TaskContext) -> StoreFn:
     ctx.progress(f"estimating ({method}) from {len(tm)} samples")
     alert_sigma = ctx.settings.bias_alert_sigma
     if method == "all":
-        comp = estimate_all(tm, tles, cfg.to_estimation_config("all"), progress=ctx.progress)
+        comp = estimate_all(
+            tm, tles, cfg.to_estimation_config("all"), progress=ctx.progress, oems=oems
+        )
         if not comp.results:
             reasons = "; ".join(f"{k}: {v}" for k, v in comp.skipped.items())
             raise JobInputError(f"no estimator applies to these data ({reasons})")
@@ -107,7 +111,7 @@ def run_estimation(ctx: TaskContext) -> StoreFn:
 
         return store_all
 
-    result = estimate(tm, tles, cfg.to_estimation_config(method), progress=ctx.progress)
+    result = estimate(tm, tles, cfg.to_estimation_config(method), progress=ctx.progress, oems=oems)
 
     def store_one(session: Session) -> dict[str, Any]:
         (row,) = est_svc.store_estimates(session, sc_id, job.id, [result], alert_sigma=alert_sigma)
@@ -116,4 +120,3 @@ def run_estimation(ctx: TaskContext) -> StoreFn:
         return out
 
     return store_one
-

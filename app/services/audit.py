@@ -22,6 +22,7 @@ ACTIONS: dict[tuple[str, str], str] = {
     ("POST", "/spacecraft"): "spacecraft.create",
     ("PATCH", "/spacecraft/{spacecraft_id}"): "spacecraft.update",
     ("POST", "/spacecraft/{spacecraft_id}/tles"): "tle.add",
+    ("POST", "/spacecraft/{spacecraft_id}/ephemerides"): "ephemeris.add",
     ("POST", "/spacecraft/{spacecraft_id}/passes"): "pass.upload",
     ("POST", "/spacecraft/{spacecraft_id}/estimations"): "estimation.start",
     ("POST", "/spacecraft/{spacecraft_id}/bias/approvals"): "approval.create",

@@ -24,6 +24,7 @@ from app.errors import InvalidInputError
 from calib_core import EstimationInputError, reference_field_mag_nT, unix_to_iso
 
 from . import corrected as corr_svc
+from . import ephemerides as eph_svc
 from . import spacecraft as sc_svc
 
 Quantity = Literal["raw", "corrected", "residual"]
@@ -130,11 +131,12 @@ def _check_residual(session: Session, plan: corr_svc.CorrectionPlan) -> None:
             "have none",
         )
     no_eph = [pid for pid in ids if "ephemeris" not in (cols.get(pid) or [])]
-    if no_eph and not sc_svc.tles(session, plan.spacecraft_id):
+    sc_id = plan.spacecraft_id
+    if no_eph and not sc_svc.tles(session, sc_id) and not eph_svc.list_records(session, sc_id)[1]:
         raise _bad(
             "quantity",
             f"residual needs an ephemeris: passes {no_eph} have no x..vz and the spacecraft "
-            "has no TLE",
+            "has no TLE and no OEM",
         )
 
 
@@ -155,10 +157,12 @@ def series(
     lo, hi = _range(session, spacecraft_id, from_unix, to_unix)
     plan = corr_svc.plan_correction(session, spacecraft_id, lo, hi)
     tles: list[Any] = []
+    oems: list[Any] = []
     mount = np.asarray(sc.config.get("mount", np.eye(3)), dtype=np.float64)
     if quantity == "residual":
         _check_residual(session, plan)
         tles = sc_svc.tles(session, spacecraft_id)
+        oems = eph_svc.oems_for(session, spacecraft_id, lo, hi)
     session.close()
     acc = Accumulator.over(lo, hi, buckets)
     for tm in corr_svc.iter_pass_slices(factory, plan):
@@ -166,7 +170,7 @@ def series(
         v = tm.b_nT if quantity == "raw" else plan.correct(t, tm.b_nT, tm.mode)
         if quantity == "residual":
             try:
-                v = v - reference_field_mag_nT(tm, tles, mount)
+                v = v - reference_field_mag_nT(tm, tles, mount, oems)
             except EstimationInputError as exc:
                 raise _bad("quantity", str(exc)) from None
         acc.add(t, v)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Collection
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from pydantic import ValidationError
@@ -128,9 +128,7 @@ def list_views(
     if only is not None:
         q = q.where(Spacecraft.id.in_(list(only)))
     total = session.execute(select(func.count()).select_from(q.subquery())).scalar_one()
-    rows = list(
-        session.execute(q.order_by(Spacecraft.id).limit(limit).offset(offset)).scalars()
-    )
+    rows = list(session.execute(q.order_by(Spacecraft.id).limit(limit).offset(offset)).scalars())
     latest = _latest_tles(session, [sc.id for sc in rows])
     return [SpacecraftView(sc, latest.get(sc.id)) for sc in rows], int(total)
 
@@ -285,9 +283,10 @@ def list_tle_records(
 
 def tles(session: Session, spacecraft_id: int) -> list[Tle]:
     """The whole TLE history as parsed element sets, oldest epoch first (for the estimators:
-    ``calib_core.ephemeris.propagate`` picks the nearest epoch per sample)."""
+    ``calib_core.ephemeris.propagate`` picks the nearest epoch per sample), each labelled
+    ``tle:<id>`` or ``omm:<id>`` (its record) for the results' ``ephemeris_sources``."""
     recs, _ = list_tle_records(session, spacecraft_id)
-    return [orbits.element_set(r) for r in recs]
+    return [replace(orbits.element_set(r), source=f"{r.kind}:{r.id}") for r in recs]
 
 
 def config_of(session: Session, spacecraft_id: int) -> SpacecraftConfig:

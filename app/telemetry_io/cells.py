@@ -58,4 +58,3 @@ def strings_to_float(arr: pa.Array, column: str) -> NDArray[np.float64]:
         i = first_cast_failure(arr, pa.float64())
         raise CellError(i, column, not_a_number(arr[i].as_py())) from None
     return np.asarray(out.to_numpy(zero_copy_only=False), dtype=np.float64)
-

@@ -58,7 +58,6 @@ class Options:
         self.max_decoded_bytes = int(max_decoded_bytes)
 
 
-
 def check_columns(names: Sequence[str], line: int | None) -> None:
     """Duplicate, unknown, missing and partial-group columns (telemetry.md, "Columns")."""
     seen: set[str] = set()
@@ -105,7 +104,6 @@ def check_count(n: int, opts: Options, line: int | None = None) -> None:
         raise PassValidationError("the pass has no data rows", line=line)
 
 
-
 def check_lengths(lengths: dict[str, int]) -> int:
     n = lengths["time"]
     for name, ln in lengths.items():
@@ -116,7 +114,6 @@ def check_lengths(lengths: dict[str, int]) -> int:
                 column=name,
             )
     return n
-
 
 
 class Mode:
@@ -243,9 +240,7 @@ def _cell_rules(found: _Findings, cols: dict[str, NDArray[np.float64]], mode: Mo
             bad_labels[code] = f"mode label longer than {MAX_MODE_LABEL} characters"
     if bad_labels:
         codes = mode.codes
-        found.add(
-            2, np.isin(codes, list(bad_labels)), "mode", lambda i: bad_labels[int(codes[i])]
-        )
+        found.add(2, np.isin(codes, list(bad_labels)), "mode", lambda i: bad_labels[int(codes[i])])
 
 
 def _increasing_rule(found: _Findings, t: NDArray[np.float64]) -> None:
@@ -276,8 +271,7 @@ def _quaternion_rule(
         np.abs(qn - 1.0) > opts.quaternion_tolerance,
         ",".join(QUATERNION_COLUMNS),
         lambda i: (
-            f"quaternion norm {qn[i]:.6g} differs from 1 by more than "
-            f"{opts.quaternion_tolerance:g}"
+            f"quaternion norm {qn[i]:.6g} differs from 1 by more than {opts.quaternion_tolerance:g}"
         ),
     )
 
@@ -301,4 +295,3 @@ def first_cell_error(converters: Sequence[Callable[[], None]]) -> None:
             errors.append((e.index, j, e))
     if errors:
         raise min(errors, key=lambda e: (e[0], e[1]))[2]
-

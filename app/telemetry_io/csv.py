@@ -122,8 +122,7 @@ def _has_padded_number(body: bytes, header: list[str]) -> bool:
     numeric = [h for h in header if h not in ("time", "mode")]
     table = _read_arrow(body, header, dict.fromkeys(numeric, pa.string()), numeric)
     return any(
-        pc.any(pc.match_substring_regex(table.column(h), r"^[ \t]|[ \t]$")).as_py()
-        for h in numeric
+        pc.any(pc.match_substring_regex(table.column(h), r"^[ \t]|[ \t]$")).as_py() for h in numeric
     )
 
 

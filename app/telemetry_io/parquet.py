@@ -119,5 +119,3 @@ def parse_parquet(body: bytes, opts: Options) -> Telemetry:
     except (pa.ArrowException, OSError) as e:
         raise PassValidationError(f"not a valid Parquet file: {e}") from None
     return convert_columns(names, _Table(table, opts), opts, n)
-
-

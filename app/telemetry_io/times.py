@@ -313,4 +313,3 @@ def parse_time_strings(
             raise CellError(i, column, msg) from None
         return np.asarray(out.to_numpy(zero_copy_only=False), dtype=np.float64), fmt
     return _iso_to_unix(arr, column), fmt
-
