@@ -6,6 +6,8 @@ interpolation: :mod:`calib_core._oem_interp`.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -62,11 +64,12 @@ def parse_oem(text: str, *, source: str = "oem") -> Oem:
 
 
 def write_oem_kvn(oem: Oem, *, digits: int = 9) -> str:
-    """The OEM as KVN text (states with ``digits`` decimals: 1e-9 km = 1 um, 1e-9 km/s)."""
+    """The OEM as KVN text (states with ``digits`` decimals: 1e-9 km = 1 um, 1e-9 km/s);
+    CREATION_DATE is the message's, else now."""
     out = [
         f"CCSDS_OEM_VERS = {oem.version}",
         *(f"COMMENT {c}" for c in oem.comments),
-        f"CREATION_DATE = {oem.creation_date or format_epoch(np.array([0.0]), 'UTC')[0]}",
+        f"CREATION_DATE = {oem.creation_date or format_epoch(np.array([time.time()]), 'UTC')[0]}",
         f"ORIGINATOR = {oem.originator}",
     ]
     for seg in oem.segments:
