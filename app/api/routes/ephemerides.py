@@ -15,6 +15,7 @@ from app.db.ephemeris_models import EphemerisRecord
 from app.errors import InvalidInputError
 from app.ids import Id
 from app.services import ephemerides as svc
+from app.services import spacecraft as sc_svc
 from calib_core import unix_to_iso
 
 router = APIRouter(prefix="/spacecraft", tags=["ephemerides"])
@@ -131,6 +132,7 @@ async def _oem_text(request: Request) -> str:
 async def add_ephemeris(
     spacecraft_id: Id, request: Request, session: SessionDep, _: Operator
 ) -> EphemerisOut:
+    await run_in_threadpool(sc_svc.get, session, spacecraft_id)  # 404 before the body's 415/422
     text = await _oem_text(request)
     rec = await run_in_threadpool(svc.add, session, spacecraft_id, text)
     return EphemerisOut.of(rec)
