@@ -14,6 +14,7 @@ from app.api.routes import (
     audit,
     bias,
     corrected,
+    ephemerides,
     estimations,
     events,
     hapi,
@@ -41,6 +42,7 @@ api_router = APIRouter(lifespan=_database_metrics)
 for _module in (
     health,
     spacecraft,
+    ephemerides,
     passes,
     keys,
     estimations,

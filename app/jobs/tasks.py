@@ -21,6 +21,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from app.db.queue import ClaimedJob
 from app.errors import InvalidInputError, NotFoundError
+from app.services import ephemerides as eph_svc
 from app.services import estimates as est_svc
 from app.services import indices as index_svc
 from app.services import onboard as ob_svc
@@ -85,6 +86,7 @@ def run_estimation(ctx: TaskContext) -> StoreFn:
     with ctx.factory() as s:
         sc_svc.get(s, sc_id)
         tles = sc_svc.tles(s, sc_id)
+        oems = eph_svc.oems_for(s, sc_id, t0, t1)
         tm, ob_source = ob_svc.load_samples(s, sc_id, t0, t1)
         indices = None
         if len(tm) and cfg.estimation.selection.active:
@@ -98,7 +100,12 @@ def run_estimation(ctx: TaskContext) -> StoreFn:
     alert_sigma = ctx.settings.bias_alert_sigma
     if method == "all":
         comp = estimate_all(
-            tm, tles, cfg.to_estimation_config("all"), progress=ctx.progress, indices=indices
+            tm,
+            tles,
+            cfg.to_estimation_config("all"),
+            progress=ctx.progress,
+            indices=indices,
+            oems=oems,
         )
         if not comp.results:
             reasons = "; ".join(f"{k}: {v}" for k, v in comp.skipped.items())
@@ -118,7 +125,12 @@ def run_estimation(ctx: TaskContext) -> StoreFn:
         return store_all
 
     result = estimate(
-        tm, tles, cfg.to_estimation_config(method), progress=ctx.progress, indices=indices
+        tm,
+        tles,
+        cfg.to_estimation_config(method),
+        progress=ctx.progress,
+        indices=indices,
+        oems=oems,
     )
 
     def store_one(session: Session) -> dict[str, Any]:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Collection
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from pydantic import ValidationError
@@ -283,9 +283,10 @@ def list_tle_records(
 
 def tles(session: Session, spacecraft_id: int) -> list[Tle]:
     """The whole TLE history as parsed element sets, oldest epoch first (for the estimators:
-    ``calib_core.ephemeris.propagate`` picks the nearest epoch per sample)."""
+    ``calib_core.ephemeris.propagate`` picks the nearest epoch per sample), each labelled
+    ``tle:<id>`` or ``omm:<id>`` (its record) for the results' ``ephemeris_sources``."""
     recs, _ = list_tle_records(session, spacecraft_id)
-    return [orbits.element_set(r) for r in recs]
+    return [replace(orbits.element_set(r), source=f"{r.kind}:{r.id}") for r in recs]
 
 
 def config_of(session: Session, spacecraft_id: int) -> SpacecraftConfig:
