@@ -40,7 +40,7 @@ from app.services import estimates as est_svc
 from app.services import passes as pass_svc
 from app.services import spacecraft as sc_svc
 from app.settings import Settings
-from calib_core import SECONDS_PER_DAY
+from calib_core import SECONDS_PER_DAY, Telemetry
 
 _log = logging.getLogger("magbias.demo")
 
@@ -139,8 +139,36 @@ def seed_demo(
     sim = simulate_demo(start, days, step_s)
     tm = sim.telemetry
     out(f"demo: simulated {len(tm)} samples in {time.perf_counter() - t_start:.1f} s")
+    registered = _register_demo(factory, settings, sim)
+    if registered is None:
+        return None
+    sc_id, config = registered
+    pass_ids, spans = _upload_daily_passes(factory, settings, sc_id, config, tm, start, days, out)
+    job_ids = _queue_estimations(factory, settings, sc_id, config, spans)
+    seconds = time.perf_counter() - t_start
+    out(
+        f"demo: {DEMO_NAME} ready in {seconds:.1f} s; {len(job_ids)} estimation jobs queued "
+        "(one per day, every method), computed by the job worker"
+    )
+    return DemoSeed(
+        spacecraft_id=sc_id,
+        pass_ids=pass_ids,
+        samples=len(tm),
+        job_ids=job_ids,
+        start_unix=start,
+        end_unix=end,
+        truth=sim.truth,
+        seconds=seconds,
+    )
+
+
+def _register_demo(
+    factory: sessionmaker[Session], settings: Settings, sim: Any
+) -> tuple[int, dict[str, Any]] | None:
+    """Register the demo spacecraft: its id and stored configuration, or None when another
+    process seeded or registered a spacecraft meanwhile."""
     with write_session(factory) as s:
-        if has_spacecraft(s):  # another process seeded or registered one meanwhile
+        if has_spacecraft(s):
             return None
         try:
             view = sc_svc.create(
@@ -153,8 +181,21 @@ def seed_demo(
             )
         except DuplicateNameError:
             return None
-        sc_id = view.spacecraft.id
-        config = dict(view.spacecraft.config)
+        return view.spacecraft.id, dict(view.spacecraft.config)
+
+
+def _upload_daily_passes(
+    factory: sessionmaker[Session],
+    settings: Settings,
+    sc_id: int,
+    config: dict[str, Any],
+    tm: Telemetry,
+    start: float,
+    days: int,
+    out: Say,
+) -> tuple[list[int], list[tuple[float, float]]]:
+    """One CSV pass per UTC day of ``tm`` (as an operator would upload it): the stored pass ids
+    and their [start, end] spans, Unix s."""
     day = np.floor((tm.time_unix - start) / SECONDS_PER_DAY).astype(np.int64)
     pass_ids: list[int] = []
     spans: list[tuple[float, float]] = []
@@ -174,6 +215,17 @@ def seed_demo(
         pass_ids.append(p.id)
         spans.append((p.start_unix, p.end_unix))
         out(f"demo: uploaded pass {len(pass_ids)}/{days} ({len(part)} samples, {len(body)} bytes)")
+    return pass_ids, spans
+
+
+def _queue_estimations(
+    factory: sessionmaker[Session],
+    settings: Settings,
+    sc_id: int,
+    config: dict[str, Any],
+    spans: list[tuple[float, float]],
+) -> list[int]:
+    """One estimation job (trigger ``demo``) per pass span: the job ids."""
     job_ids = []
     with factory() as s:
         for a, e in spans:
@@ -188,21 +240,7 @@ def seed_demo(
                 max_attempts=settings.job_max_attempts,
             )
             job_ids.append(job.id)
-    seconds = time.perf_counter() - t_start
-    out(
-        f"demo: {DEMO_NAME} ready in {seconds:.1f} s; {len(job_ids)} estimation jobs queued "
-        "(one per day, every method), computed by the job worker"
-    )
-    return DemoSeed(
-        spacecraft_id=sc_id,
-        pass_ids=pass_ids,
-        samples=len(tm),
-        job_ids=job_ids,
-        start_unix=start,
-        end_unix=end,
-        truth=sim.truth,
-        seconds=seconds,
-    )
+    return job_ids
 
 
 def seed_demo_on_start(settings: Settings, say: Say | None = None) -> DemoSeed | None:

@@ -186,12 +186,7 @@ def bias_history_svg(
     s = np.asarray(sigma_nT, dtype=np.float64).reshape(n, 3)
     ok = np.asarray(valid_axes, dtype=bool).reshape(n, 3)
     m = np.asarray([str(x) for x in methods], dtype=object).reshape(n)
-    if t_range is None:
-        t0, t1 = (float(t.min()), float(t.max())) if n else (0.0, 86400.0)
-    else:
-        t0, t1 = float(t_range[0]), float(t_range[1])
-    if t1 <= t0:
-        t0, t1 = t0 - 43200.0, t0 + 43200.0
+    t0, t1 = _history_time_range(t, t_range)
     names = sorted(set(m.tolist()), key=lambda k: (k not in METHOD_COLOURS, k))
     left, right, top_pad, gap, bottom = 78.0, 16.0, 34.0, 26.0, 40.0
     height = top_pad + 3 * panel_height + 2 * gap + bottom
@@ -206,39 +201,9 @@ def bias_history_svg(
     inside = (t >= t0) & (t <= t1)
     for k, axis in enumerate(AXES):
         f = Frame(left, top_pad + k * (panel_height + gap), width - left - right, panel_height)
-        bk, sk, okk = b[:, k], s[:, k], ok[:, k] & np.isfinite(b[:, k])
-        sk_band = np.where(np.isfinite(sk), sk, 0.0)
-        sel = okk & inside
-        v0, v1 = _value_range(
-            (bk - sk_band)[sel], (bk + sk_band)[sel], bk[inside & np.isfinite(bk)]
-        )
         parts.append(f'<g class="panel" data-axis="{axis}">')
         _time_axis(parts, f, t0, t1, labels=k == 2)
-        yt = nice_ticks(v0, v1)
-        ystep = float(yt[1] - yt[0]) if yt.size > 1 else 1.0
-        for v, y in zip(yt, f.y(yt, v0, v1), strict=True):
-            parts.append(
-                f'<line class="grid" x1="{_num(f.left)}" y1="{_num(y)}" '
-                f'x2="{_num(f.left + f.width)}" y2="{_num(y)}" stroke="#e3e6ea" stroke-width="1"/>'
-                f'<text class="tick" x="{_num(f.left - 6)}" y="{_num(y + 4)}" text-anchor="end" '
-                f'font-size="11" fill="#444">{escape(_value_label(float(v), ystep))}</text>'
-            )
-        parts.append(
-            f'<text class="axis-label" x="14" y="{_num(f.top + f.height / 2)}" '
-            f'transform="rotate(-90 14 {_num(f.top + f.height / 2)})" text-anchor="middle" '
-            f'font-size="12" fill="#222">b{axis} [nT]</text>'
-        )
-        _frame_box(parts, f)
-        if not np.any(inside & np.isfinite(bk)):
-            parts.append(
-                f'<text class="empty" x="{_num(f.left + f.width / 2)}" '
-                f'y="{_num(f.top + f.height / 2)}" text-anchor="middle" font-size="13" '
-                f'fill="#777">no estimate in this window</text>'
-            )
-        for name in names:
-            colour = colour_of(name, names)
-            mine = (m == name) & inside
-            _series(parts, f, (t0, t1), (v0, v1), axis, name, colour, t, bk, sk, okk, mine)
+        _axis_panel(parts, f, (t0, t1), axis, names, t, b[:, k], s[:, k], ok[:, k], m, inside)
         parts.append("</g>")
     parts.append(
         f'<text class="axis-label" x="{_num(left + (width - left - right) / 2)}" '
@@ -247,6 +212,69 @@ def bias_history_svg(
     )
     parts.append("</svg>")
     return "".join(parts)
+
+
+def _history_time_range(t: FloatArray, t_range: tuple[float, float] | None) -> tuple[float, float]:
+    """The time axis of the bias history: ``t_range``, else the epochs' span (a day around a
+    single epoch, or the first day of 1970 without any)."""
+    if t_range is None:
+        t0, t1 = (float(t.min()), float(t.max())) if t.size else (0.0, 86400.0)
+    else:
+        t0, t1 = float(t_range[0]), float(t_range[1])
+    if t1 <= t0:
+        t0, t1 = t0 - 43200.0, t0 + 43200.0
+    return t0, t1
+
+
+def _axis_panel(
+    parts: list[str],
+    f: Frame,
+    tr: tuple[float, float],
+    axis: str,
+    names: Sequence[str],
+    t: FloatArray,
+    bk: FloatArray,
+    sk: FloatArray,
+    valid: NDArray[np.bool_],
+    m: NDArray[np.object_],
+    inside: NDArray[np.bool_],
+) -> None:
+    """Value axis, frame and every method's series of one magnetometer axis panel; the value
+    range comes from the valid estimates inside the time axis."""
+    okk = valid & np.isfinite(bk)
+    sk_band = np.where(np.isfinite(sk), sk, 0.0)
+    sel = okk & inside
+    v0, v1 = _value_range((bk - sk_band)[sel], (bk + sk_band)[sel], bk[inside & np.isfinite(bk)])
+    _value_axis(parts, f, axis, v0, v1)
+    _frame_box(parts, f)
+    if not np.any(inside & np.isfinite(bk)):
+        parts.append(
+            f'<text class="empty" x="{_num(f.left + f.width / 2)}" '
+            f'y="{_num(f.top + f.height / 2)}" text-anchor="middle" font-size="13" '
+            f'fill="#777">no estimate in this window</text>'
+        )
+    for name in names:
+        colour = colour_of(name, names)
+        mine = (m == name) & inside
+        _series(parts, f, tr, (v0, v1), axis, name, colour, t, bk, sk, okk, mine)
+
+
+def _value_axis(parts: list[str], f: Frame, axis: str, v0: float, v1: float) -> None:
+    """Grid lines, tick labels and the axis label of a panel's value axis [v0, v1], nT."""
+    yt = nice_ticks(v0, v1)
+    ystep = float(yt[1] - yt[0]) if yt.size > 1 else 1.0
+    for v, y in zip(yt, f.y(yt, v0, v1), strict=True):
+        parts.append(
+            f'<line class="grid" x1="{_num(f.left)}" y1="{_num(y)}" '
+            f'x2="{_num(f.left + f.width)}" y2="{_num(y)}" stroke="#e3e6ea" stroke-width="1"/>'
+            f'<text class="tick" x="{_num(f.left - 6)}" y="{_num(y + 4)}" text-anchor="end" '
+            f'font-size="11" fill="#444">{escape(_value_label(float(v), ystep))}</text>'
+        )
+    parts.append(
+        f'<text class="axis-label" x="14" y="{_num(f.top + f.height / 2)}" '
+        f'transform="rotate(-90 14 {_num(f.top + f.height / 2)})" text-anchor="middle" '
+        f'font-size="12" fill="#222">b{axis} [nT]</text>'
+    )
 
 
 def _legend(parts: list[str], names: Sequence[str], left: float) -> None:

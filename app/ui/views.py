@@ -384,27 +384,11 @@ def spacecraft_page(
     tle: TleRecord | None = sc_svc.latest_tle(session, spacecraft_id)
     axes, cur = current_axes(session, spacecraft_id)
     latest = _latest_estimate(session, spacecraft_id)
-    ends = [x for x in (est_svc.latest_data_unix(session, spacecraft_id),) if x is not None]
-    if latest is not None:
-        ends.append(latest.epoch_unix)
-    t1 = max(ends) if ends else now
-    if days is None:
-        first = _first_data_unix(session, spacecraft_id)
-        span_days = 0.0 if first is None else (t1 - first) / SECONDS_PER_DAY
-        days = next((d for d in WINDOW_DAYS if d >= span_days - 1e-6), DEFAULT_WINDOW_DAYS)
-        days = min(days, DEFAULT_WINDOW_DAYS)
-    t0 = t1 - days * SECONDS_PER_DAY
+    days, t0, t1 = _page_window(session, spacecraft_id, latest, days, now)
     pad = 0.02 * (t1 - t0)
     t_range = (t0 - pad, t1 + pad)
     t, b, s, valid, methods = _history_arrays(session, spacecraft_id, t0, t1, method)
-    present = sorted(
-        {
-            str(m)
-            for (m,) in session.execute(
-                select(Estimate.method).where(Estimate.spacecraft_id == spacecraft_id).distinct()
-            )
-        }
-    )
+    present = _methods_present(session, spacecraft_id)
     counts = {
         "estimates": len(methods),
         "valid_points": int(valid.sum()),
@@ -417,24 +401,7 @@ def spacecraft_page(
     )
     timeline_svg = plots.mode_timeline_svg(segs, spans, t_range=t_range)
     residual_svg, residual_note = _residual(session, spacecraft_id, t0, t1, t_range)
-    recs, n_passes = pass_svc.list_passes(
-        session,
-        spacecraft_id,
-        limit=10,
-        offset=max(_pass_count(session, spacecraft_id) - 10, 0),
-    )
-    passes = [
-        {
-            "id": p.id,
-            "start": fmt_time(p.start_unix),
-            "end": fmt_time(p.end_unix),
-            "hours": f"{(p.end_unix - p.start_unix) / 3600:.1f}",
-            "samples": p.sample_count,
-            "modes": ", ".join(p.modes),
-            "columns": ", ".join(p.columns) or "–",
-        }
-        for p in reversed(recs)
-    ]
+    passes, n_passes = _recent_passes(session, spacecraft_id)
     jobs, _ = list_jobs(session, spacecraft_id=spacecraft_id, limit=RECENT_JOBS)
     rows = [job_row(j) for j in jobs]
     return SpacecraftPage(
@@ -462,6 +429,62 @@ def spacecraft_page(
         jobs_active=sum(1 for r in rows if r.status in ("queued", "running")),
         selection=selection_rows(None if latest is None else latest.result),
     )
+
+
+def _page_window(
+    session: Session,
+    spacecraft_id: int,
+    latest: Estimate | None,
+    days: int | None,
+    now_unix: float,
+) -> tuple[int, float, float]:
+    """The spacecraft page's window: its length in days and [t0, t1], Unix s (see
+    :func:`spacecraft_page`)."""
+    ends = [x for x in (est_svc.latest_data_unix(session, spacecraft_id),) if x is not None]
+    if latest is not None:
+        ends.append(latest.epoch_unix)
+    t1 = max(ends) if ends else now_unix
+    if days is None:
+        first = _first_data_unix(session, spacecraft_id)
+        span_days = 0.0 if first is None else (t1 - first) / SECONDS_PER_DAY
+        days = next((d for d in WINDOW_DAYS if d >= span_days - 1e-6), DEFAULT_WINDOW_DAYS)
+        days = min(days, DEFAULT_WINDOW_DAYS)
+    return days, t1 - days * SECONDS_PER_DAY, t1
+
+
+def _methods_present(session: Session, spacecraft_id: int) -> list[str]:
+    """The estimators with at least one stored estimate of the spacecraft, sorted."""
+    return sorted(
+        {
+            str(m)
+            for (m,) in session.execute(
+                select(Estimate.method).where(Estimate.spacecraft_id == spacecraft_id).distinct()
+            )
+        }
+    )
+
+
+def _recent_passes(session: Session, spacecraft_id: int) -> tuple[list[dict[str, Any]], int]:
+    """The 10 newest passes (newest first, as the page lists them) and the number of passes."""
+    recs, n_passes = pass_svc.list_passes(
+        session,
+        spacecraft_id,
+        limit=10,
+        offset=max(_pass_count(session, spacecraft_id) - 10, 0),
+    )
+    passes = [
+        {
+            "id": p.id,
+            "start": fmt_time(p.start_unix),
+            "end": fmt_time(p.end_unix),
+            "hours": f"{(p.end_unix - p.start_unix) / 3600:.1f}",
+            "samples": p.sample_count,
+            "modes": ", ".join(p.modes),
+            "columns": ", ".join(p.columns) or "–",
+        }
+        for p in reversed(recs)
+    ]
+    return passes, n_passes
 
 
 def selection_rows(result: dict[str, Any] | None) -> list[dict[str, Any]]:

@@ -10,13 +10,7 @@ MAX_MODULE_LINES = 600
 MAX_FUNCTION_LINES = 80
 
 #: still to be split; each entry is a module path, or "path:function"
-KNOWN_EXCEPTIONS = frozenset(
-    {
-        "app/demo.py:seed_demo",
-        "app/ui/plots.py:bias_history_svg",
-        "app/ui/views.py:spacecraft_page",
-    }
-)
+KNOWN_EXCEPTIONS: frozenset[str] = frozenset()
 
 
 def _sources() -> list[tuple[str, str]]:
