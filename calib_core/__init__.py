@@ -6,6 +6,7 @@ positions in km (TEME). The names below are the library's public face; modules w
 start with ``_`` are internal.
 """
 
+from ._arrays import BoolArray, FloatArray
 from .config import (
     GAIN_PRESETS,
     METHODS,
@@ -91,12 +92,14 @@ __all__ = [
     "TIME_MIN_UNIX_S",
     "AttitudeLsConfig",
     "BiasPolynomial",
+    "BoolArray",
     "CompanionConfig",
     "Comparison",
     "EstimateResult",
     "EstimationConfig",
     "EstimationInputError",
     "EstimationSettings",
+    "FloatArray",
     "GeomagneticIndices",
     "IndexSeries",
     "ModeBias",

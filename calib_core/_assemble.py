@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ._arrays import BoolArray, FloatArray
 from ._blocks import Blocks, cluster_ids
 from ._companion import Fit, d_matrix, d_sigma_matrix
 from ._covariance import Covariance
@@ -30,8 +31,6 @@ from ._ring_current import RING_CURRENT_PRIOR_NT
 from .context import Context
 from .result import BiasPolynomial, EstimateResult, ModeBias
 
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 IntArray = NDArray[np.intp]
 
 _SIGMA_NOTE = (

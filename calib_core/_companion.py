@@ -15,12 +15,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ._arrays import BoolArray, FloatArray
 from ._blocks import Blocks
 from ._covariance import Covariance
 from ._ring_current import RING_CURRENT_PRIOR_NT
 
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 IntArray = NDArray[np.intp]
 
 #: order of the six independent terms of a symmetric 3x3 matrix D

@@ -15,7 +15,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import stats
 
-FloatArray = NDArray[np.float64]
+from ._arrays import FloatArray
+
 IntArray = NDArray[np.intp]
 
 #: standard normal CDF at +1 sigma: the quantile of 1-sigma Student-t factors

@@ -17,10 +17,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ._arrays import FloatArray
 from .context import Context, EstimationInputError
 from .result import BiasPolynomial, EstimateResult, ModeBias
-
-FloatArray = NDArray[np.float64]
 
 #: the halves differ by this many sigmas of their difference: the bias is not constant
 DRIFT_SIGNIFICANT = 3.0

@@ -15,14 +15,13 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from ._arrays import BoolArray, FloatArray
 from ._oem_model import Oem
 from .ephemeris import nearest_element_set, propagate
 from .telemetry import Telemetry
 from .timeutil import unix_to_iso
 from .tle import Tle
 
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 IntArray = NDArray[np.intp]
 
 TELEMETRY_SOURCE = "telemetry"

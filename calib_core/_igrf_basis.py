@@ -15,9 +15,8 @@ import math
 from pathlib import Path
 
 import numpy as np
-from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from ._arrays import FloatArray
 
 NMAX = 13  # degree of the IGRF expansion
 NB = NMAX + 1  # highest degree of the solid harmonics that carry the field components

@@ -20,14 +20,12 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import stats
 
+from ._arrays import BoolArray, FloatArray
 from ._blocks import Blocks
 from ._companion import Fit, Layout, d_matrix, d_sigma_matrix
 from .config import EstimationConfig
 from .context import Context
 from .result import BiasPolynomial
-
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 
 #: a parameter is determined by the data only if its sigma is below this fraction of its prior
 _DETERMINED_PRIOR_FRACTION = 0.5

@@ -25,13 +25,11 @@ from __future__ import annotations
 
 import erfa
 import numpy as np
-from numpy.typing import NDArray
 
+from ._arrays import FloatArray
 from .constants import OMEGA_EARTH_RAD_S, SECONDS_PER_DAY
 from .frames import gmst_rad
 from .timeutil import unix_to_jd
-
-FloatArray = NDArray[np.float64]
 
 #: frames an OEM may use here
 OEM_FRAMES = ("EME2000", "GCRF", "TEME", "ITRF")

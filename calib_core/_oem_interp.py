@@ -15,7 +15,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from ._arrays import FloatArray
+
 IntArray = NDArray[np.intp]
 
 INTERPOLATIONS = ("LAGRANGE", "HERMITE")

@@ -20,11 +20,10 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._arrays import BoolArray, FloatArray
 from ._oem_frames import OEM_FRAMES, OEM_TIME_SYSTEMS, from_utc_unix, to_teme
 from ._oem_interp import INTERPOLATIONS, interpolate, window_points
 
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 IntArray = NDArray[np.intp]
 
 _EPOCH_RE = re.compile(

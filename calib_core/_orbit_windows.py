@@ -14,15 +14,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from ._arrays import BoolArray, FloatArray
 from .constants import TWO_PI
 from .context import Context
 from .ephemeris import orbit_phase_rad
 from .frames import lvlh_rows, matvec, quat_to_rows_body_to_eci, sun_pointing_rows
 from .igrf import igrf_teme
 from .sun import sun_unit_teme
-
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 
 MODES = ("earth", "sun")
 

@@ -9,13 +9,11 @@ bias: docs/methods_derivations.md, "The ring-current field".
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
 
+from ._arrays import FloatArray
 from ._blocks import Blocks
 from .frames import ecef_to_teme
 from .igrf import dipole_axis_ecef
-
-FloatArray = NDArray[np.float64]
 
 #: a-priori 1-sigma of the co-estimated ring-current field q (nT): weak but physical. Quiet
 #: time gives about -10 to -30 nT; storms reach Dst ~ -100 to -300 nT (Gonzalez et al. 1994,

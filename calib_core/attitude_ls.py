@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ._arrays import BoolArray, FloatArray
 from ._assemble import assemble_result
 from ._blocks import Blocks, cluster_ids, make_blocks, orbit_period_s
 from ._companion import Fit, Layout, d_matrix, empty_fit, robust_keep, with_model_check
@@ -31,8 +32,6 @@ from .context import Context, EstimationInputError
 from .frames import matvec
 from .result import EstimateResult
 
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 IntArray = NDArray[np.intp]
 
 _MAX_ITER = 20

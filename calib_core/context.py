@@ -21,6 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.interpolate import CubicSpline
 
+from ._arrays import BoolArray, FloatArray
 from ._ephemeris_sources import ephemeris_states, source_spans
 from ._oem_model import Oem
 from .config import EstimationConfig
@@ -35,9 +36,6 @@ from .selection import GeomagneticIndices, Selection, select_quiet
 from .sun import sun_unit_teme
 from .telemetry import Telemetry
 from .tle import Tle
-
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 
 #: spacing of the IGRF evaluation grid (s)
 IGRF_GRID_STEP_S = 10.0

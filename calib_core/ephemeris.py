@@ -16,6 +16,7 @@ from numpy.typing import ArrayLike, NDArray
 from sgp4.api import Satrec
 from sgp4.earth_gravity import wgs72
 
+from ._arrays import BoolArray, FloatArray
 from .constants import (
     DEG_TO_RAD,
     MU_EARTH_KM3_S2,
@@ -26,9 +27,6 @@ from .constants import (
 from .sun import sun_right_ascension_rad
 from .timeutil import unix_to_jd
 from .tle import Tle, parse_tle, tle_checksum
-
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 
 __all__ = [
     "make_tle",

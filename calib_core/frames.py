@@ -19,12 +19,11 @@ Conventions (docs/methods.md, "Units, frames and conventions"):
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from ._arrays import FloatArray
 from .constants import DAYS_PER_JULIAN_CENTURY, JD_J2000, SECONDS_PER_DAY, TWO_PI
 from .timeutil import unix_to_jd
-
-FloatArray = NDArray[np.float64]
 
 __all__ = [
     "ecef_to_spherical",

@@ -28,12 +28,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._arrays import FloatArray
 from ._igrf_basis import BASIS, GAUSS, MONO_OFF, NB, field_map, q_coefficients, read_shc, shc_path
 from .constants import IGRF_REFERENCE_RADIUS_KM
 from .frames import gmst_rad
 from .timeutil import decimal_year
 
-FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
 
 __all__ = ["dipole_axis_ecef", "igrf_ecef", "igrf_spherical", "igrf_teme"]

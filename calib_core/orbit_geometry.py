@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import stats
 
+from ._arrays import BoolArray, FloatArray
 from ._lsq import LsqSolution, solve_with_prior
 from ._model_terms import resolved_degree, wald_f_test
 from ._orbit_windows import MODES, Rows, Window, find_windows, rows_from
@@ -28,9 +29,6 @@ from .igrf import igrf_teme
 from .result import BiasPolynomial, EstimateResult, ModeBias
 from .sun import sun_unit_teme
 from .timeutil import unix_to_iso
-
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 
 AXES = ("x", "y", "z")
 

@@ -26,15 +26,13 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from ._arrays import BoolArray, FloatArray
 from .config import SelectionConfig
 from .frames import ecef_to_teme
 from .igrf import dipole_axis_ecef
 from .timeutil import unix_to_iso
-
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 
 #: the interval each index value holds for (s), from its time stamp on
 INDEX_STEP_S: dict[str, float] = {"kp": 3 * 3600.0, "dst": 3600.0}

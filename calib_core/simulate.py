@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._arrays import FloatArray
 from .constants import DEG_TO_RAD, SECONDS_PER_DAY
 from .ephemeris import make_tle, propagate, raan_for_ltan_deg, sun_synchronous_inclination_deg
 from .frames import (
@@ -50,8 +51,6 @@ from .sun import sun_unit_teme
 from .telemetry import Telemetry
 from .timeutil import unix_to_iso
 from .tle import Tle
-
-FloatArray = NDArray[np.float64]
 
 #: Geomagnetic dipole axis (IGRF-2020 g10, g11, h11; north geomagnetic pole at ~80.7 N, 72.7 W),
 #: ECEF unit vector pointing to the north geomagnetic pole.

@@ -12,12 +12,11 @@ ephemeris".
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from ._arrays import FloatArray
 from .constants import AU_KM, DEG_TO_RAD, TWO_PI
 from .timeutil import julian_centuries_j2000
-
-FloatArray = NDArray[np.float64]
 
 __all__ = ["sun_position_teme_km", "sun_right_ascension_rad", "sun_unit_teme"]
 

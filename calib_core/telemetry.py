@@ -25,8 +25,8 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
+from ._arrays import BoolArray, FloatArray
+
 StrArray = NDArray[np.str_]
 
 #: Column names of the pass format, in canonical order.

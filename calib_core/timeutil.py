@@ -14,9 +14,8 @@ import re
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ._arrays import FloatArray
 from .constants import DAYS_PER_JULIAN_CENTURY, JD_J2000, JD_UNIX_EPOCH, SECONDS_PER_DAY
-
-FloatArray = NDArray[np.float64]
 
 _UNIX_EPOCH_NS = np.datetime64("1970-01-01T00:00:00", "ns")
 

@@ -22,8 +22,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pacsv
 
-from app.services.hapi import TIME_LENGTH, Columns, FloatArray, Parameter
-from calib_core import unix_to_iso_array
+from app.services.hapi import TIME_LENGTH, Columns, Parameter
+from calib_core import FloatArray, unix_to_iso_array
 
 MEDIA_TYPES = {"csv": "text/csv", "binary": "application/octet-stream", "json": "application/json"}
 _CSV_OPTIONS = pacsv.WriteOptions(include_header=False, quoting_style="none")

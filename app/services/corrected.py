@@ -42,7 +42,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from app.db.jobs_models import Estimate
 from app.db.models import Pass
 from app.errors import InvalidInputError
-from calib_core import EstimateResult, Telemetry, unix_to_iso
+from calib_core import BoolArray, EstimateResult, FloatArray, Telemetry, unix_to_iso
 
 from . import onboard as ob_svc
 from . import passes as pass_svc
@@ -55,8 +55,6 @@ BIAS_COLUMNS = tuple(f"{p}_{a}" for p in ("bias", "ob", "residual") for a in AXE
 CHUNK_SAMPLES = 16_384
 
 IntArray = NDArray[np.int64]
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 
 
 @dataclass(frozen=True)

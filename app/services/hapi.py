@@ -30,7 +30,7 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.db.models import Pass, Spacecraft
-from calib_core import unix_to_iso
+from calib_core import FloatArray, unix_to_iso
 
 from . import corrected as corr_svc
 from . import scopes
@@ -321,7 +321,6 @@ def data_request(session: Session, principal: Any, query: Mapping[str, str]) -> 
     return DataRequest(ds, params, start, stop, fmt, include == "header")
 
 
-FloatArray = NDArray[np.float64]
 Columns = dict[str, NDArray[Any]]
 
 

@@ -20,11 +20,9 @@ from sqlalchemy.orm import Session
 
 from app.db.models import Pass
 from app.db.oploop_models import BiasApproval
-from calib_core import Telemetry, unix_to_iso
+from calib_core import FloatArray, Telemetry, unix_to_iso
 
 from . import passes as pass_svc
-
-FloatArray = NDArray[np.float64]
 
 SOURCE_TELEMETRY = "telemetry"
 SOURCE_UPLINKS = "uplinks"

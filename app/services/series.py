@@ -21,7 +21,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from app.db.models import Pass
 from app.errors import InvalidInputError
-from calib_core import EstimationInputError, reference_field_mag_nT, unix_to_iso
+from calib_core import EstimationInputError, FloatArray, reference_field_mag_nT, unix_to_iso
 
 from . import corrected as corr_svc
 from . import ephemerides as eph_svc
@@ -30,7 +30,6 @@ from . import spacecraft as sc_svc
 Quantity = Literal["raw", "corrected", "residual"]
 QUANTITIES = ("raw", "corrected", "residual")
 MAX_BUCKETS = 10_000
-FloatArray = NDArray[np.float64]
 
 
 @dataclass

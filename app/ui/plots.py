@@ -24,9 +24,7 @@ from html import escape
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from calib_core import unix_to_iso
-
-FloatArray = NDArray[np.float64]
+from calib_core import FloatArray, unix_to_iso
 
 AXES = ("x", "y", "z")
 #: Okabe-Ito colours (distinguishable with colour-vision deficiencies)

@@ -11,9 +11,9 @@ from typing import Any
 
 import numpy as np
 
-from calib_core import iso_to_unix
+from calib_core import FloatArray, iso_to_unix
 
-from .plots import AXES, FloatArray, Frame, _frame_box, _num, _time_axis, _value_label, nice_ticks
+from .plots import AXES, Frame, _frame_box, _num, _time_axis, _value_label, nice_ticks
 
 WIDTH, PANEL_H, GAP_H, LEFT, RIGHT = 900.0, 110.0, 26.0, 70.0, 16.0
 COLOUR, RMS_COLOUR = "#0072B2", "#D55E00"
