@@ -1,4 +1,5 @@
-"""The OpenAPI document describes errors as they are answered, with examples."""
+"""The OpenAPI document describes errors as they are answered, with examples: problem+json
+everywhere but under /hapi, whose errors are HAPI status objects (HAPI 3.x, "Status Codes")."""
 
 from __future__ import annotations
 
@@ -18,6 +19,11 @@ def test_every_documented_error_is_problem_json_with_an_example(tmp_path: Path) 
                 if not code.startswith(("4", "5")):
                     continue
                 content = resp.get("content", {})
+                if path.startswith("/hapi"):
+                    hapi = content["application/json"]["example"]
+                    assert hapi["status"]["code"] >= 1400, (method, path, code)
+                    checked += 1
+                    continue
                 assert "application/problem+json" in content, (method, path, code)
                 assert "application/json" not in content, (method, path, code)
                 assert "example" in content["application/problem+json"], (method, path, code)
