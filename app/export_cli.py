@@ -42,8 +42,7 @@ def export_command(args: argparse.Namespace) -> int:
                 "spacecraft_id": sc_id,
                 "frame": "magnetometer",
                 "unit": "nT",
-                "estimate_ids": plan.applied_ids,
-                "uncorrected": plan.uncorrected,
+                **corr.applied_meta(plan),
             }
             parts = (
                 corr.iter_corrected_csv(factory, plan)
@@ -61,6 +60,9 @@ def export_command(args: argparse.Namespace) -> int:
         engine.dispose()
     ids = ",".join(map(str, plan.applied_ids)) or "none"
     what = f"{n} samples" if n >= 0 else f"{out.stat().st_size} bytes"
-    print(f"wrote {what} to {out} (estimates applied: {ids})", file=sys.stderr)
-    print(json.dumps({"out": str(out), "format": args.format, "estimate_ids": plan.applied_ids}))
+    terms = corr.applied_headers(plan)["X-Magbias-Applied-Terms"]
+    print(f"wrote {what} to {out} (estimates applied: {ids}; terms: {terms})", file=sys.stderr)
+    summary = {"out": str(out), "format": args.format, **corr.applied_meta(plan)}
+    summary.pop("uncorrected")
+    print(json.dumps(summary))
     return 0

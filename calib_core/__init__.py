@@ -6,6 +6,13 @@ positions in km (TEME). The names below are the library's public face; modules w
 start with ``_`` are internal.
 """
 
+from .calibration import (
+    AppliedTerms,
+    applied_terms,
+    calibrate,
+    regressor_columns,
+    regressor_part_nT,
+)
 from .config import (
     GAIN_PRESETS,
     METHODS,
@@ -72,6 +79,7 @@ __all__ = [
     "SECONDS_PER_DAY",
     "TIME_MAX_UNIX_S",
     "TIME_MIN_UNIX_S",
+    "AppliedTerms",
     "AttitudeLsConfig",
     "BiasPolynomial",
     "CompanionConfig",
@@ -94,6 +102,8 @@ __all__ = [
     "TleError",
     "TwostepConfig",
     "applicable_methods",
+    "applied_terms",
+    "calibrate",
     "dipole_axis_ecef",
     "estimate",
     "estimate_all",
@@ -113,6 +123,8 @@ __all__ = [
     "propagate",
     "raan_for_ltan_deg",
     "reference_field_mag_nT",
+    "regressor_columns",
+    "regressor_part_nT",
     "schedule_for",
     "simulate",
     "sun_synchronous_inclination_deg",

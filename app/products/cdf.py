@@ -89,20 +89,35 @@ def _global_attrs(meta: ProductMeta) -> dict[str, Any]:
         "Instrument_type": "Magnetic Fields (space)",
         "PI_name": "magbias",
         "PI_affiliation": "magbias",
-        "TEXT": "corrected = raw - bias(t); bias from the estimates listed in "
-        "magbias_estimate_ids (methods magbias_methods, validity magbias_validity)",
+        "TEXT": "corrected = (I + D)^-1 (raw - bias(t) - K (h - h_ref)), the terms listed in "
+        "magbias_applied_terms (magbias_correction: bias, bias+regressors or full), from the "
+        "estimates listed in magbias_estimate_ids (methods magbias_methods, validity "
+        "magbias_validity)",
         "Generated_by": "magbias",
         "Generation_date": meta.generated,
         "magbias_spacecraft_id": str(meta.spacecraft_id),
         "magbias_estimate_ids": [str(i) for i in meta.estimate_ids] or ["none"],
         "magbias_methods": meta.methods or ["none"],
         "magbias_validity": validity or ["none"],
+        "magbias_correction": meta.correction,
+        "magbias_applied_terms": _terms_entries(meta) or ["none"],
+        "magbias_regressors_missing": [
+            f"pass {m['pass_id']}: estimate {m['estimate_id']} needs {','.join(m['columns'])} "
+            "(bias only)"
+            for m in meta.regressors_missing
+        ]
+        or ["none"],
         "magbias_uncorrected": [
             f"{u['mode'] + ':' if u['mode'] else ''}{u['axis']} {u['from']}/{u['to']}"
             for u in meta.uncorrected
         ]
         or ["none"],
     }
+
+
+def _terms_entries(meta: ProductMeta) -> list[str]:
+    """``12: bias,regressors:temperature,scale`` per applied estimate."""
+    return [f"{e['id']}: {','.join(e.get('terms', ['bias']))}" for e in meta.estimates]
 
 
 def _vector_attrs(meta: ProductMeta, name: str, what: str) -> dict[str, Any]:
@@ -210,6 +225,7 @@ def write_cdf(path: Path, chunks: Iterable[Chunk], meta: ProductMeta) -> int:
     corrected_attrs = _vector_attrs(meta, "B_corrected", "magnetic field, bias-corrected")
     corrected_attrs["magbias_applied_ids"] = " ".join(map(str, meta.estimate_ids)) or "none"
     corrected_attrs["magbias_applied_methods"] = " ".join(meta.methods) or "none"
+    corrected_attrs["magbias_applied_terms"] = "; ".join(_terms_entries(meta)) or "none"
     corrected_attrs["magbias_applied_validity"] = (
         "; ".join(f"{e['id']}: {e['valid_from']}/{e['valid_to']}" for e in meta.estimates) or "none"
     )

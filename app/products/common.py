@@ -34,6 +34,9 @@ class ProductMeta:
     #: per applied estimate: id, method, epoch, valid_from, valid_to, valid_axes
     estimates: list[dict[str, Any]] = field(default_factory=list)
     uncorrected: list[dict[str, Any]] = field(default_factory=list)
+    #: ``estimation.correction``, and the passes lacking a regressor column (bias only there)
+    correction: str = "bias"
+    regressors_missing: list[dict[str, Any]] = field(default_factory=list)
     generated: str = field(
         default_factory=lambda: dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
     )
@@ -52,6 +55,7 @@ def product_meta(
 ) -> ProductMeta:
     """The plan's applied estimates with their method and validity."""
     rank_of = {eid: r for r, eid in plan.estimate_ids.items()}
+    terms = {a["estimate_id"]: a for a in plan.applied_terms}
     estimates = []
     for eid in plan.applied_ids:
         res = plan.results[rank_of[eid]]
@@ -64,6 +68,8 @@ def product_meta(
                 "valid_to": unix_to_iso(res.valid_to_unix),
                 "valid_axes": [bool(v) for v in res.valid_axes],
                 "bias_nT": [float(v) for v in res.bias_nT],
+                "terms": terms[eid]["terms"],
+                "not_applied": terms[eid]["not_applied"],
             }
         )
     return ProductMeta(
@@ -75,6 +81,8 @@ def product_meta(
         to_unix=plan.to_unix,
         estimates=estimates,
         uncorrected=plan.uncorrected,
+        correction=plan.level,
+        regressors_missing=plan.regressors_missing,
     )
 
 

@@ -1,4 +1,7 @@
-"""Corrected samples: raw - Delta(t), magnetometer frame, nT, streamed pass by pass.
+"""Corrected samples, magnetometer frame, nT, streamed pass by pass:
+corrected = (I + D)^-1 (raw - Delta(t) - K (h - h_ref)), the terms ``estimation.correction``
+asks for and the estimate determined (:mod:`app.services.corrected_terms`; with the default
+``bias``: raw - Delta(t)).
 
 Which estimate corrects a sample, per axis (only accepted estimates; "newest" is the greatest
 (epoch, id); an estimate is valid on an axis for a sample of mode m if its common bias is valid
@@ -17,7 +20,9 @@ the breakpoints (every valid_from and valid_to) and the estimate chosen at each 
 in each open interval between them. It is built from estimate and pass metadata only, before
 any sample is read, and it names the estimates applied (to some part of the stored passes in
 the range) and the uncorrected intervals; streaming then applies that same plan to each chunk
-with ``searchsorted``, vectorised.
+with ``searchsorted``, vectorised. The plan also names, per applied estimate, the terms
+applied (``applied_terms``) and the passes that lack a regressor column an applied K needs
+(``regressors_missing``: those get that estimate's bias only).
 """
 
 from __future__ import annotations
@@ -37,8 +42,17 @@ from sqlalchemy.orm import Session, sessionmaker
 from app.db.jobs_models import Estimate
 from app.db.models import Pass
 from app.errors import InvalidInputError
-from calib_core import EstimateResult, Telemetry, unix_to_iso
+from app.spacecraft_config import SpacecraftConfig
+from calib_core import (
+    AppliedTerms,
+    EstimateResult,
+    Telemetry,
+    applied_terms,
+    regressor_columns,
+    unix_to_iso,
+)
 
+from . import corrected_terms as terms_svc
 from . import passes as pass_svc
 from . import spacecraft as sc_svc
 
@@ -142,24 +156,59 @@ class CorrectionPlan:
     passes: list[tuple[int, float, float]]
     applied_ids: list[int] = field(default_factory=list)
     uncorrected: list[dict[str, Any]] = field(default_factory=list)
+    #: ``estimation.correction`` of the spacecraft
+    level: str = "bias"
+    #: rank -> the terms that estimate applies (at ``level``)
+    terms: dict[int, AppliedTerms] = field(default_factory=dict)
+    #: pass id -> ranks applied as bias only there (the pass lacks a regressor column)
+    bias_only: dict[int, set[int]] = field(default_factory=dict)
+    #: per applied estimate: estimate_id, method, level, terms, not_applied
+    applied_terms: list[dict[str, Any]] = field(default_factory=list)
+    #: per (pass, estimate) lacking a regressor column: pass_id, estimate_id, columns, from, to
+    regressors_missing: list[dict[str, Any]] = field(default_factory=list)
 
     def table(self, mode: str | None, axis: int) -> AxisTable:
         key = (mode if self.mode_dependent else None, axis)
         # a mode absent from the pass metadata has no per-mode bias: the common biases apply
         return self.tables.get(key) or self.tables[(None, axis)]
 
-    def correct(self, t: FloatArray, b_nT: FloatArray, mode: NDArray[np.str_]) -> FloatArray:
-        """raw - Delta(t) for one chunk (N,), (N, 3), (N,)."""
-        delta = np.zeros_like(b_nT)
+    def correct(
+        self,
+        t: FloatArray,
+        b_nT: FloatArray,
+        mode: NDArray[np.str_],
+        columns: dict[str, FloatArray] | None = None,
+        pass_id: int | None = None,
+    ) -> FloatArray:
+        """The corrected field of one chunk (N,), (N, 3), (N,); ``columns`` (the regressor
+        columns of the chunk) and ``pass_id`` are needed when some applied estimate has K."""
+        out = np.array(b_nT, dtype=np.float64, copy=True)
         groups = [None] if not self.mode_dependent else [str(m) for m in np.unique(mode)]
+        terms = self._terms_of(pass_id)
         for g in groups:
             sel = slice(None) if g is None else (mode == g)
             tg = t[sel]
             mg = mode[sel]
             picks = [self.table(g, axis).lookup(tg) for axis in range(3)]
-            delta[sel] = self._delta(tg, mg, picks)
-        out: FloatArray = b_nT - delta
+            v = b_nT[sel] - self._delta(tg, mg, picks)
+            if terms:
+                cols = {k: c[sel] for k, c in (columns or {}).items()}
+                v = terms_svc.apply_terms(v, picks, terms, cols)
+            out[sel] = v
         return out
+
+    def correct_pass(self, pass_id: int, tm: Telemetry) -> FloatArray:
+        """:meth:`correct` of a whole pass slice."""
+        return self.correct(tm.time_unix, tm.b_nT, tm.mode, regressor_columns(tm), pass_id)
+
+    def _terms_of(self, pass_id: int | None) -> dict[int, AppliedTerms]:
+        """The estimates' terms beyond the bias, as bias only where the pass lacks a column."""
+        drop = self.bias_only.get(pass_id, set()) if pass_id is not None else set()
+        return {
+            r: tr
+            for r, tr in self.terms.items()
+            if r not in drop and (tr.regressors or tr.scale_inverse is not None)
+        }
 
     def applied_mask(self, t: FloatArray, mode: NDArray[np.str_]) -> BoolArray:
         """(N, 3): True where some estimate corrects the axis of the sample (rules 1-2)."""
@@ -250,10 +299,11 @@ def plan_correction(
             "'from' is after 'to'",
             errors=[{"field": "query.from", "message": "must not be after 'to'"}],
         )
-    sc_svc.get(session, spacecraft_id)
+    sc = sc_svc.get(session, spacecraft_id)
+    level = SpacecraftConfig.model_validate(sc.config).to_estimation_config().correction_level
     lo = -math.inf if from_unix is None else float(from_unix)
     hi = math.inf if to_unix is None else float(to_unix)
-    pq = select(Pass.id, Pass.start_unix, Pass.end_unix, Pass.modes).where(
+    pq = select(Pass.id, Pass.start_unix, Pass.end_unix, Pass.modes, Pass.columns).where(
         Pass.spacecraft_id == spacecraft_id
     )
     if from_unix is not None:
@@ -296,10 +346,44 @@ def plan_correction(
         tables=tables,
         mode_dependent=mode_dependent,
         passes=passes,
+        level=level,
     )
     _describe(plan, {int(r.id): list(r.modes or []) for r in prow})
     plan.results = {r: EstimateResult.from_dict(rows[r].result) for r in sorted(referenced)}
+    plan.terms = {r: applied_terms(res, level) for r, res in plan.results.items()}
+    plan.bias_only, plan.applied_terms, plan.regressors_missing = terms_svc.describe_terms(
+        plan.terms,
+        {r: res.method for r, res in plan.results.items()},
+        plan.estimate_ids,
+        plan.applied_ids,
+        plan.passes,
+        [(tb.breaks, tb.lookup) for tb in plan.tables.values()],
+        {int(r.id): {str(c) for c in (r.columns or [])} for r in prow},
+    )
     return plan
+
+
+def applied_headers(plan: CorrectionPlan) -> dict[str, str]:
+    """The response headers that say what corrected data applied (docs/http.md)."""
+    ids = ",".join(str(i) for i in plan.applied_ids) or "none"
+    return {
+        "X-Magbias-Estimate-Ids": ids,
+        "X-Magbias-Correction": plan.level,
+        "X-Magbias-Applied-Terms": terms_svc.terms_header(plan.applied_terms),
+        "X-Magbias-Regressors-Missing": terms_svc.missing_header(plan.regressors_missing),
+        "X-Magbias-Uncorrected": uncorrected_header(plan),
+    }
+
+
+def applied_meta(plan: CorrectionPlan) -> dict[str, Any]:
+    """The same as JSON members (the JSON form, exports, series)."""
+    return {
+        "estimate_ids": plan.applied_ids,
+        "correction": plan.level,
+        "applied_terms": plan.applied_terms,
+        "regressors_missing": plan.regressors_missing,
+        "uncorrected": plan.uncorrected,
+    }
 
 
 def _ranges_mask(starts: IntArray, ends: IntArray, n: int) -> BoolArray:
@@ -399,9 +483,11 @@ def _chunks(
         yield t, corr
 
 
-def iter_pass_slices(factory: sessionmaker[Session], plan: CorrectionPlan) -> Iterator[Telemetry]:
-    """The samples of each pass of the plan within [from, to], pass by pass. The next pass is
-    read and decoded in a helper thread while this one is used: at most two in memory."""
+def iter_pass_slices(
+    factory: sessionmaker[Session], plan: CorrectionPlan
+) -> Iterator[tuple[int, Telemetry]]:
+    """(pass id, its samples within [from, to]), pass by pass. The next pass is read and
+    decoded in a helper thread while this one is used: at most two in memory."""
     if not plan.passes:
         return
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="corrected-read") as pool:
@@ -414,7 +500,7 @@ def iter_pass_slices(factory: sessionmaker[Session], plan: CorrectionPlan) -> It
             a = int(np.searchsorted(tm.time_unix, plan.from_unix, side="left"))
             z = int(np.searchsorted(tm.time_unix, plan.to_unix, side="right"))
             if z > a:
-                yield tm if (a, z) == (0, len(tm)) else tm.select(slice(a, z))
+                yield plan.passes[k][0], tm if (a, z) == (0, len(tm)) else tm.select(slice(a, z))
             del tm
 
 
@@ -422,11 +508,13 @@ def iter_chunks(
     factory: sessionmaker[Session], plan: CorrectionPlan, chunk_samples: int = CHUNK_SAMPLES
 ) -> Iterator[tuple[FloatArray, FloatArray, FloatArray, NDArray[np.str_]]]:
     """(time, raw, corrected, mode) chunk by chunk, pass by pass (:func:`iter_pass_slices`)."""
-    for tm in iter_pass_slices(factory, plan):
+    for pid, tm in iter_pass_slices(factory, plan):
+        columns = regressor_columns(tm)
         for lo in range(0, len(tm), chunk_samples):
             hi = min(lo + chunk_samples, len(tm))
             t, raw, mode = tm.time_unix[lo:hi], tm.b_nT[lo:hi], tm.mode[lo:hi]
-            yield t, raw, plan.correct(t, raw, mode), mode
+            cols = {k: c[lo:hi] for k, c in columns.items()}
+            yield t, raw, plan.correct(t, raw, mode, cols, pid), mode
 
 
 def iter_corrected_csv(factory: sessionmaker[Session], plan: CorrectionPlan) -> Iterator[bytes]:

@@ -5,10 +5,13 @@ Per spacecraft three datasets (ids ``{name}/mag_raw``, ``{name}/mag_corrected``,
 ``2026-03-20T00:00:00.000Z``) and magnetometer-frame vectors in nT:
 
 - ``mag_raw``: ``B_raw`` [3], the uploaded field;
-- ``mag_corrected``: ``B_corrected`` [3] = raw - Delta(t), the rules of
-  :mod:`app.services.corrected` (the same numbers as ``GET /corrected``);
-- ``bias``: ``bias`` [3] = Delta(t) at each sample and ``bias_valid`` [3] (1 where an accepted
-  estimate valid on that axis applies, 0 where the axis is left uncorrected and ``bias`` is 0).
+- ``mag_corrected``: ``B_corrected`` [3], the rules and terms of :mod:`app.services.corrected`
+  (the same numbers as ``GET /corrected``; raw - Delta(t) with ``estimation.correction: bias``);
+  the data response carries the ``X-Magbias-*`` headers of ``/corrected`` and, with a header,
+  ``x_magbias_applied`` (the applied estimates and terms);
+- ``bias``: ``bias`` [3] = raw - corrected (Delta(t) with ``correction: bias``) at each sample
+  and ``bias_valid`` [3] (1 where an accepted estimate valid on that axis applies, 0 where the
+  axis is left uncorrected and ``bias`` is 0).
 
 Requests follow HAPI 3.1: ``dataset``/``start``/``stop`` (and the 2.x names ``id``/
 ``time.min``/``time.max``), ``start`` inclusive, ``stop`` exclusive; errors carry a HAPI
@@ -115,7 +118,8 @@ PARAMETERS: dict[str, tuple[Parameter, ...]] = {
             "B_corrected",
             "double",
             "nT",
-            f"corrected field raw - Delta(t), {_VEC}",
+            f"corrected field (I + D)^-1 (raw - Delta(t) - K (h - h_ref)), the terms "
+            f"estimation.correction applies (bias: raw - Delta(t)), {_VEC}",
             ("Bx", "By", "Bz"),
         ),
     ),
@@ -124,7 +128,8 @@ PARAMETERS: dict[str, tuple[Parameter, ...]] = {
             "bias",
             "double",
             "nT",
-            f"applied bias Delta(t), {_VEC}; 0 where not valid",
+            f"applied correction raw - corrected (Delta(t) with correction bias), {_VEC}; "
+            "0 where not valid",
             ("Delta_x", "Delta_y", "Delta_z"),
         ),
         Parameter(

@@ -53,7 +53,8 @@ class PreparedPass:
 
 
 def optional_columns(tm: Telemetry) -> list[str]:
-    """Names of the optional column groups present in ``tm``."""
+    """Names of the optional column groups present in ``tm`` (and each ``hk_*`` column: the
+    corrected data check that a pass has the regressor columns an applied K needs)."""
     out = []
     if tm.quat_wxyz is not None:
         out.append("quaternion")
@@ -63,7 +64,7 @@ def optional_columns(tm: Telemetry) -> list[str]:
         out.append("mtq")
     if tm.temperature_C is not None:
         out.append("temperature")
-    return out
+    return out + sorted(tm.hk)
 
 
 def prepare_pass(

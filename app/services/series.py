@@ -161,9 +161,9 @@ def series(
         tles = sc_svc.tles(session, spacecraft_id)
     session.close()
     acc = Accumulator.over(lo, hi, buckets)
-    for tm in corr_svc.iter_pass_slices(factory, plan):
+    for pid, tm in corr_svc.iter_pass_slices(factory, plan):
         t = tm.time_unix
-        v = tm.b_nT if quantity == "raw" else plan.correct(t, tm.b_nT, tm.mode)
+        v = tm.b_nT if quantity == "raw" else plan.correct_pass(pid, tm)
         if quantity == "residual":
             try:
                 v = v - reference_field_mag_nT(tm, tles, mount)
@@ -179,5 +179,7 @@ def series(
         "frame": "magnetometer",
         "unit": "nT",
         "estimate_ids": plan.applied_ids if quantity != "raw" else [],
+        "applied_terms": plan.applied_terms if quantity != "raw" else [],
+        "regressors_missing": plan.regressors_missing if quantity != "raw" else [],
         "buckets": acc.rows(),
     }

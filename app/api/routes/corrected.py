@@ -30,7 +30,10 @@ _CSV_EXAMPLE = (
     description=(
         "Streams `time,bx,by,bz` (magnetometer frame, nT; times ISO 8601 UTC to the "
         "millisecond, values to 3 decimals) for the stored samples with from <= time <= to: "
-        "corrected = raw - Delta(t). Per sample and axis the newest accepted estimate valid "
+        "corrected = (I + D)^-1 (raw - Delta(t) - K (h - h_ref)) with the terms the "
+        "spacecraft's `estimation.correction` asks for (`bias`: raw - Delta(t); "
+        "`bias+regressors`: also K; `full`: also D), only the determined ones. "
+        "Per sample and axis the newest accepted estimate valid "
         "on that axis whose validity covers the sample applies (its polynomial; per-mode "
         "estimates by the sample's mode); after a validity range, the newest earlier one at "
         "its constant `bias_nT`; with none, the axis is left uncorrected. Decided from "
@@ -38,6 +41,10 @@ _CSV_EXAMPLE = (
         "names the estimates applied and `X-Magbias-Uncorrected` the uncorrected intervals "
         "per axis (`x START/END; earth:y START/END`, or `none`); the JSON form has them as "
         "`estimate_ids` and `uncorrected` next to the columns `time`, `bx`, `by`, `bz`. "
+        "`X-Magbias-Correction` (JSON `correction`) is the level, `X-Magbias-Applied-Terms` "
+        "(`applied_terms`) the terms applied per estimate (`12=bias,regressors:temperature,"
+        "scale`), `X-Magbias-Regressors-Missing` (`regressors_missing`) the passes lacking a "
+        "regressor column an applied K needs: there that estimate's bias only applies. "
         "`format=parquet` (pyarrow) and `format=cdf` (ISTP attributes, Epoch TT2000) carry the "
         "raw and corrected vectors and the applied estimates' ids, methods and validity "
         "(docs/formats.md). "
@@ -52,6 +59,17 @@ _CSV_EXAMPLE = (
                     "example": {
                         "spacecraft_id": 1,
                         "estimate_ids": [12],
+                        "correction": "bias",
+                        "applied_terms": [
+                            {
+                                "estimate_id": 12,
+                                "method": "attitude_ls",
+                                "level": "bias",
+                                "terms": ["bias"],
+                                "not_applied": {},
+                            }
+                        ],
+                        "regressors_missing": [],
                         "uncorrected": [],
                         "time": ["2026-03-20T00:00:00.000Z"],
                         "bx": [-13050.113],
@@ -82,12 +100,7 @@ def corrected_samples(
     )
     meta = products.meta_for(session, plan) if format in ("parquet", "cdf") else None
     session.close()
-    ids = ",".join(str(i) for i in plan.applied_ids) or "none"
-    headers = {
-        "X-Magbias-Estimate-Ids": ids,
-        "X-Magbias-Uncorrected": svc.uncorrected_header(plan),
-        "Cache-Control": "no-store",
-    }
+    headers = {**svc.applied_headers(plan), "Cache-Control": "no-store"}
     if meta is not None:
         fmt: products.ProductFormat = "parquet" if format == "parquet" else "cdf"
         name = f"{meta.spacecraft_name}_corrected{products.SUFFIXES[fmt]}"
@@ -104,8 +117,7 @@ def corrected_samples(
             "to": None if to is None else unix_to_iso(plan.to_unix),
             "frame": "magnetometer",
             "unit": "nT",
-            "estimate_ids": plan.applied_ids,
-            "uncorrected": plan.uncorrected,
+            **svc.applied_meta(plan),
         }
         return StreamingResponse(
             svc.iter_corrected_json(factory, plan, meta_json),

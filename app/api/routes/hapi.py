@@ -19,6 +19,7 @@ from fastapi.responses import JSONResponse, Response, StreamingResponse
 from app import __version__
 from app.errors import ServiceError, UnauthorizedError
 from app.products import hapi as encode
+from app.services import corrected as corr_svc
 from app.services import hapi as svc
 from app.services.auth import Principal, authenticate
 
@@ -118,14 +119,18 @@ def data(request: Request, principal: Principal | None) -> Response:
         req = svc.data_request(session, principal, request.query_params)
         plan = svc.plan(session, req)
     header: dict[str, Any] | None = None
+    corrected = req.dataset.kind != "mag_raw"
     if req.header or req.format == "json":
         # stop is exclusive: a pass that starts at stop holds no record
         code = 1200 if any(a < req.stop_unix for _, a, _ in plan.passes) else 1201
         header = {**svc.info(req.dataset, req.parameters), "status": svc.status(code)}
+        if corrected:
+            header["x_magbias_applied"] = corr_svc.applied_meta(plan)
     body = encode.stream(req.format, svc.iter_columns(factory, plan, req), req.parameters, header)
-    return StreamingResponse(
-        body, media_type=encode.MEDIA_TYPES[req.format], headers={"Cache-Control": "no-store"}
-    )
+    headers = {"Cache-Control": "no-store"}
+    if corrected:
+        headers.update(corr_svc.applied_headers(plan))
+    return StreamingResponse(body, media_type=encode.MEDIA_TYPES[req.format], headers=headers)
 
 
 _DOC = {
