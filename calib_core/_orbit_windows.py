@@ -213,7 +213,7 @@ def find_windows(ctx: Context, modes: tuple[str, ...] = MODES) -> list[Window]:
     in_modes = np.zeros(ctx.n, dtype=bool)
     for m in modes:
         in_modes |= mode_all == m
-    candidate = ctx.usable & ctx.attitude_known & in_modes
+    candidate = ctx.usable_without_torquer & ctx.attitude_known & in_modes
     windows: list[Window] = []
     quats = ctx.tm.quat_wxyz
     for seg in _segments(ctx, candidate, og.max_gap_s):

@@ -183,6 +183,14 @@ class Context:
         return np.asarray(ok, dtype=bool)
 
     @cached_property
+    def usable_without_torquer(self) -> BoolArray:
+        """:attr:`usable` without magnetorquer samples even with ``mtq: regress``: for an
+        estimator that fits no K (``orbit_geometry``), a kept torquer sample is pure error."""
+        if self.tm.mtq is None:
+            return self.usable
+        return np.asarray(self.usable & ~self.tm.mtq, dtype=bool)
+
+    @cached_property
     def regressor_values(self) -> FloatArray:
         """(N, m) the configured regressor columns (``estimation.regressors``), in their units.
 

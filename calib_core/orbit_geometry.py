@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from scipy import stats
 
 from ._lsq import LsqSolution, solve_with_prior
-from ._model_terms import resolved_degree, wald_f_test
+from ._model_terms import no_regressors_note, resolved_degree, wald_f_test
 from ._orbit_windows import MODES, Rows, Window, find_windows, rows_from
 from ._ring_current import ring_current_axis_teme
 from .context import Context
@@ -490,7 +490,7 @@ def estimate_orbit_geometry(ctx: Context) -> EstimateResult:
         valid_from_unix=valid_from,
         valid_to_unix=valid_to,
         samples_used=int(used_idx.size),
-        samples_rejected=int(np.count_nonzero(~ctx.usable)),
+        samples_rejected=int(np.count_nonzero(~ctx.usable_without_torquer)),
         samples_total=ctx.n,
         windows=len(used_windows),
         config=cfg.to_dict(),
@@ -516,6 +516,8 @@ def estimate_orbit_geometry(ctx: Context) -> EstimateResult:
         "ephemeris": "telemetry" if ctx.tm.has_ephemeris else "tle",
         "reference_mean": og.reference_mean,
     }
+    if cfg.regressors:
+        result.diagnostics["regressors"] = no_regressors_note(cfg.regressors, cfg.mtq)
     if not used_windows:
         result.diagnostics["reason"] = (
             "no whole orbit inside a contiguous single-mode stretch with selected gains"

@@ -217,3 +217,88 @@ def test_housekeeping_columns_parse_from_csv_and_json() -> None:
     }
     js = parse_pass(json.dumps(body).encode(), "application/json")
     assert js.hk["hk_battery_A"].tolist() == [1.0, 2.0, 3.0, 4.0, 5.0]
+
+
+K_BAT = np.array([25.0, -20.0, 15.0])
+
+
+@cache
+def _battery_day() -> Simulation:
+    return simulate(
+        SimulationSpec(
+            start_unix=START,
+            hours=24.0,
+            step_s=10.0,
+            battery_current_amplitude_A=2.0,
+            battery_coeff_nT_per_A=tuple(K_BAT),
+            seed=5,
+        )
+    )
+
+
+@pytest.mark.parametrize("method", ["twostep", "attitude_ls"])
+def test_a_current_regressor_is_recovered(method: str) -> None:
+    """hk_battery_A (+-2 A, smoothed square wave of the orbit): K within 10 % and 3 sigma."""
+    sim = _battery_day()
+    cfg = EstimationConfig.from_dict({"estimation": {"regressors": ["hk_battery_A"]}})
+    r = estimate(sim.telemetry, [sim.tle], cfg, method=method)
+    k = r.regressors["hk_battery_A"]  # type: ignore[index]
+    coef, sig = np.array(k["coefficients"]), np.array(k["sigma"])
+    assert np.all(k["valid"])
+    assert np.all(np.abs(coef - K_BAT) <= 0.1 * np.abs(K_BAT)), coef
+    assert np.all(np.abs(coef - K_BAT) <= 3.0 * sig)
+    truth = true_bias_at(sim.truth, r.epoch_unix) + k["reference"] * K_BAT  # b at h_ref
+    assert np.all(np.abs(r.bias_nT - truth) <= 3.0 * r.sigma_nT + FLOOR_NT)
+
+
+@cache
+def _torquer_day() -> Simulation:
+    return simulate(
+        SimulationSpec(
+            start_unix=START,
+            hours=24.0,
+            step_s=10.0,
+            mtq_current_column=True,
+            mtq_fraction=0.05,
+            seed=6,
+        )
+    )
+
+
+@pytest.mark.parametrize("method", ["twostep", "attitude_ls"])
+def test_mtq_regress_keeps_torquer_samples_and_recovers_k(method: str) -> None:
+    """mtq: regress keeps the 5 % torquer samples and fits their field K_mtq I (3000 nT/A
+    along the coil direction of the simulation), within 3 % and 3 sigma."""
+    sim = _torquer_day()
+    n_mtq = int(np.count_nonzero(sim.telemetry.mtq))
+    k_true = np.array(sim.truth["regressors"]["hk_mtq_A"]["coefficients_nT_per_unit"])
+    runs = {}
+    for mtq in ("exclude", "regress"):
+        cfg = EstimationConfig.from_dict({"estimation": {"regressors": ["hk_mtq_A"], "mtq": mtq}})
+        runs[mtq] = estimate(sim.telemetry, [sim.tle], cfg, method=method)
+    kept = runs["regress"].samples_used - runs["exclude"].samples_used
+    assert kept == n_mtq
+    k = runs["regress"].regressors["hk_mtq_A"]  # type: ignore[index]
+    coef, sig = np.array(k["coefficients"]), np.array(k["sigma"])
+    assert np.all(k["valid"])
+    assert np.all(np.abs(coef - k_true) <= 0.03 * np.abs(k_true)), coef
+    assert np.all(np.abs(coef - k_true) <= 3.0 * sig)
+    # the bias at h_ref (the mean current) and, excluding, at 0 A: both honest
+    r = runs["regress"]
+    truth = true_bias_at(sim.truth, r.epoch_unix) + k["reference"] * k_true
+    assert np.all(np.abs(r.bias_nT - truth) <= 3.0 * r.sigma_nT + FLOOR_NT)
+    assert runs["exclude"].regressors["hk_mtq_A"]["valid"] == [False] * 3  # type: ignore[index]
+
+
+def test_orbit_geometry_reports_no_k_and_says_why() -> None:
+    sim = _torquer_day()
+    cfg = EstimationConfig.from_dict({"estimation": {"regressors": ["hk_mtq_A"], "mtq": "regress"}})
+    r = estimate(sim.telemetry, [sim.tle], cfg, method="orbit_geometry")
+    plain = estimate(sim.telemetry, [sim.tle], EstimationConfig.from_dict({}), "orbit_geometry")
+    assert r.regressors is None
+    note = r.diagnostics["regressors"]
+    assert note["estimated"] is False and "orbital cycle" in note["reason"]
+    assert "excluded" in note["mtq"]
+    # the torquer samples stay out: the same windows and bias as without regressors
+    assert r.samples_used == plain.samples_used
+    assert np.array_equal(r.bias_nT, plain.bias_nT)
