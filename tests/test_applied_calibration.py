@@ -217,3 +217,27 @@ def test_products_and_series_name_the_terms(
     ).json()
     assert series["applied_terms"][0]["terms"][-1] == "scale"
     assert series["regressors_missing"][0]["columns"] == ["temperature"]
+
+
+def test_history_csv_has_the_model_columns(
+    client: TestClient, viewer: dict[str, str], corrected_scene: dict[str, Any]
+) -> None:
+    import csv
+
+    from app.services.estimates import HISTORY_CSV_COLUMNS
+
+    sc, r = corrected_scene["sc"], corrected_scene["result"]
+    resp = client.get(f"/api/v1/spacecraft/{sc}/bias/history?format=csv", headers=viewer)
+    assert resp.status_code == 200, resp.text
+    reader = csv.DictReader(io.StringIO(resp.text))
+    assert reader.fieldnames is not None
+    assert tuple(reader.fieldnames[: len(HISTORY_CSV_COLUMNS)]) == HISTORY_CSV_COLUMNS
+    (row,) = list(reader)
+    k = r.regressors["temperature"]
+    assert float(row["K_temperature_x"]) == k["coefficients"][0]
+    assert float(row["K_temperature_sigma_z"]) == k["sigma"][2]
+    assert row["K_temperature_valid_y"] == "true"
+    assert float(row["K_temperature_reference"]) == k["reference"]
+    assert float(row["D_xy"]) == r.scale["matrix"][0][1] and row["D_valid"] == "true"
+    assert int(row["poly_degree"]) == r.poly.degree and row["poly_degree_selection"] == "fixed"
+    assert row["time_shift_s"] == ""  # twostep/attitude_ls without time_shift: null

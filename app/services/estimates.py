@@ -362,12 +362,17 @@ def history(
     method: str | None = None,
     after: tuple[float, int] | None = None,
     limit: int | None = None,
+    model_terms: bool = False,
 ) -> list[Any]:
     """Every estimate (accepted or not) with from <= epoch <= to, oldest first, as rows of the
     history columns. ``after`` (epoch, id): only rows after it in that order; ``limit``: at
-    most that many."""
+    most that many. ``model_terms``: also the result's ``poly``, ``regressors``, ``scale``
+    and ``time_shift_s`` (extracted in the database: the rest of ``result`` is not read)."""
     where = _page_where(session, spacecraft_id, from_unix, to_unix, method, after)
-    q = select(*_HISTORY_COLUMNS).where(*where).order_by(Estimate.epoch_unix, Estimate.id)
+    cols: list[Any] = list(_HISTORY_COLUMNS)
+    if model_terms:
+        cols += [Estimate.result[k].label(k) for k in _MODEL_TERMS]
+    q = select(*cols).where(*where).order_by(Estimate.epoch_unix, Estimate.id)
     if limit is not None:
         q = q.limit(limit)
     return list(session.execute(q).all())
@@ -435,6 +440,45 @@ HISTORY_CSV_COLUMNS = (
 )
 
 
+#: result fields of the full sensor model the history CSV adds (docs/http.md)
+_MODEL_TERMS = ("poly", "regressors", "scale", "time_shift_s")
+_D_TERMS = ("xx", "yy", "zz", "xy", "xz", "yz")
+_D_INDEX = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+
+
+def _model_columns(names: Sequence[str]) -> list[str]:
+    """The CSV columns after :data:`HISTORY_CSV_COLUMNS`: the degree, dt, D, then K of each
+    regressor some row has (``names``, sorted)."""
+    out = ["poly_degree", "poly_degree_selection", "time_shift_s", "time_shift_sigma_s"]
+    out += ["time_shift_valid"]
+    out += [f"D_{t}" for t in _D_TERMS] + [f"D_sigma_{t}" for t in _D_TERMS] + ["D_valid"]
+    for n in names:
+        out += [f"K_{n}_{a}" for a in "xyz"] + [f"K_{n}_sigma_{a}" for a in "xyz"]
+        out += [f"K_{n}_valid_{a}" for a in "xyz"] + [f"K_{n}_reference"]
+    return out
+
+
+def _model_cells(e: Any, names: Sequence[str]) -> list[Any]:
+    poly, ts, sc = e.poly or {}, e.time_shift_s or {}, e.scale
+    regs = e.regressors or {}
+    out: list[Any] = [poly.get("degree"), "auto" if poly.get("degree_selection") else "fixed"]
+    out += [ts.get("value"), ts.get("sigma"), ts.get("valid")]
+    if sc:
+        out += [float(sc["matrix"][i][j]) for i, j in _D_INDEX]
+        out += [float(sc["sigma"][i][j]) for i, j in _D_INDEX]
+        out.append(all(bool(v) for row in sc["valid"] for v in row))
+    else:
+        out += [None] * 13
+    for n in names:
+        k = regs.get(n)
+        if k is None:
+            out += [None] * 10
+            continue
+        out += [float(v) for v in k["coefficients"]] + [float(v) for v in k["sigma"]]
+        out += [bool(v) for v in k["valid"]] + [float(k["reference"])]
+    return out
+
+
 def _cell(v: Any) -> str:
     if v is None:
         return ""
@@ -446,11 +490,15 @@ def _cell(v: Any) -> str:
 
 
 def history_csv(rows: Sequence[Any]) -> bytes:
-    """The history as CSV (one row per estimate; empty cell for a missing number)."""
+    """The history as CSV (one row per estimate; empty cell for a missing number). Rows
+    selected with ``model_terms`` get the full-model columns after the fixed ones."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(HISTORY_CSV_COLUMNS)
+    terms = bool(rows) and hasattr(rows[0], "scale")
+    names = sorted({n for e in rows for n in (e.regressors or {})}) if terms else []
+    w.writerow([*HISTORY_CSV_COLUMNS, *(_model_columns(names) if terms else [])])
     for e in rows:
+        extra = _model_cells(e, names) if terms else []
         w.writerow(
             [
                 _cell(x)
@@ -466,6 +514,7 @@ def history_csv(rows: Sequence[Any]) -> bytes:
                     *(bool(v) for v in e.valid_axes),
                     bool(e.accepted),
                     bool(e.alert),
+                    *extra,
                 )
             ]
         )

@@ -121,7 +121,11 @@ def bias_history(
         nxt: tuple[float, int] | None = None
         if csv_out:
             rows = svc.history(
-                session, spacecraft_id, **page, limit=None if limit is None else limit + 1
+                session,
+                spacecraft_id,
+                **page,
+                limit=None if limit is None else limit + 1,
+                model_terms=True,
             )
             if limit is not None and len(rows) > limit:
                 rows = rows[:limit]
