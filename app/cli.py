@@ -115,6 +115,17 @@ def _add_simulate_command(sub: Any) -> None:
     m.add_argument("--sp-hours", type=float, default=2.0, help="mixed: hours per SP block")
     m.add_argument("--bias", default="1000,-800,600", help="BX,BY,BZ in nT (magnetometer frame)")
     m.add_argument("--drift", default="0,0,0", help="bias drift DX,DY,DZ in nT/day")
+    m.add_argument("--drift2", default="0,0,0", help="quadratic drift in nT/day^2 (3 numbers)")
+    m.add_argument(
+        "--temperature-amplitude", type=float, default=0.0, help="sensor temperature cycle, K"
+    )
+    m.add_argument("--temperature-coeff", default="0,0,0", help="KX,KY,KZ in nT/K")
+    m.add_argument("--battery-current", type=float, default=0.0, help="hk_battery_A amplitude, A")
+    m.add_argument("--battery-coeff", default="0,0,0", help="KX,KY,KZ in nT/A")
+    m.add_argument(
+        "--mtq-current", action="store_true", help="write the torquer current as hk_mtq_A"
+    )
+    m.add_argument("--time-shift", type=float, default=0.0, help="time-tag shift dt, s")
     m.add_argument("--bias-sun", default=None, help="a different bias in sun mode: BX,BY,BZ nT")
     m.add_argument("--noise", type=float, default=10.0, help="white noise 1-sigma, nT")
     m.add_argument("--external", type=float, default=25.0, help="unmodelled external field, nT")

@@ -107,12 +107,48 @@ def _print_result(res: EstimateResult) -> None:
                 )
             )
             print(f"  mode {mode}: {vals}")
+    _print_model(d)
     if d["residual_rms_nT"] is not None:
         print(f"residual RMS vs IGRF-14 after correction: {d['residual_rms_nT']:.1f} nT")
     if not any(d["valid_axes"]):
         reason = d.get("diagnostics", {}).get("reason")
         print("no axis is determined by these data" + (f": {reason}" if reason else ""))
     print("(values in parentheses are invalid axes: information only, never applied)")
+
+
+def _pm(x: float, s: float, valid: bool, fmt: str = ".3g") -> str:
+    cell = f"{x:{fmt}}±{s:{fmt}}"
+    return cell if valid else f"({cell})"
+
+
+def _print_model(d: dict[str, Any]) -> None:
+    """The full sensor model's terms: drift degree, K, D, dt (parentheses: invalid)."""
+    poly = d.get("poly") or {}
+    sel = poly.get("degree_selection")
+    how = f"auto ({sel.get('test', 'test')})" if sel else "configured"
+    print(f"drift degree     {poly.get('degree', 0)} ({how})")
+    for name, k in (d.get("regressors") or {}).items():
+        cells = "  ".join(
+            f"{ax}={_pm(c, s, v)}"
+            for ax, c, s, v in zip("xyz", k["coefficients"], k["sigma"], k["valid"], strict=True)
+        )
+        print(f"K {name:14s} {cells} nT/unit, h_ref {k['reference']:.4g}")
+        if k.get("reason"):
+            print(f"  {name}: {k['reason']}")
+    if d.get("regressors") is None and d.get("config", {}).get("regressors"):
+        note = (d.get("diagnostics") or {}).get("regressors") or {}
+        print(f"K                not estimated by {d['method']}: {note.get('reason', '')}")
+    sc = d.get("scale")
+    if sc:
+        for i, ax in enumerate("xyz"):
+            row = "  ".join(
+                _pm(sc["matrix"][i][j], sc["sigma"][i][j], sc["valid"][i][j], ".2e")
+                for j in range(3)
+            )
+            print(f"{'D' if i == 0 else ' '} {ax}              {row}")
+    ts = d.get("time_shift_s")
+    if ts:
+        print(f"time shift       {_pm(ts['value'], ts['sigma'], ts['valid'])} s")
 
 
 def _print_comparison(cmp: Comparison) -> None:
@@ -172,40 +208,57 @@ def _triple(text: str, name: str) -> list[float]:
     return vals
 
 
+def _sim_spec(args: argparse.Namespace) -> Any:
+    """The SimulationSpec of ``magbias simulate``'s flags (ValueError naming a bad flag)."""
+    from calib_core import SimulationSpec, schedule_for
+
+    mount = np.eye(3)
+    if args.mount:
+        vals = [float(x) for x in args.mount.split(",")]
+        if len(vals) != 9:
+            raise ValueError("--mount needs 9 comma-separated numbers (row-major)")
+        mount = np.asarray(vals).reshape(3, 3)
+    by_mode: dict[str, Any] = {}
+    if args.bias_sun:
+        by_mode["sun"] = _triple(args.bias_sun, "bias-sun")
+    k_t = _triple(args.temperature_coeff, "temperature-coeff")
+    if any(k_t) and args.temperature_amplitude == 0.0:
+        raise ValueError("--temperature-coeff needs --temperature-amplitude K (> 0)")
+    return SimulationSpec(
+        start_unix=iso_to_unix(args.start),
+        hours=args.hours,
+        step_s=args.step,
+        schedule=schedule_for(args.modes, args.ep_hours, args.sp_hours),
+        bias_nT=_triple(args.bias, "bias"),
+        drift_nT_per_day=_triple(args.drift, "drift"),
+        drift2_nT_per_day2=_triple(args.drift2, "drift2"),
+        temperature_amplitude_K=args.temperature_amplitude,
+        temperature_coeff_nT_per_K=k_t,
+        battery_current_amplitude_A=args.battery_current,
+        battery_coeff_nT_per_A=_triple(args.battery_coeff, "battery-coeff"),
+        mtq_current_column=args.mtq_current,
+        time_shift_s=args.time_shift,
+        bias_by_mode_nT=by_mode,
+        noise_nT=args.noise,
+        external_nT=args.external,
+        jitter_deg=args.jitter_deg,
+        mtq_fraction=args.mtq_fraction,
+        gap_fraction=args.gap_fraction,
+        scale=_triple(args.scale, "scale"),
+        mount=mount,
+        altitude_km=args.altitude_km,
+        inclination_deg=args.inclination_deg,
+        seed=args.seed,
+    )
+
+
 def simulate_command(args: argparse.Namespace) -> int:
     from app.telemetry_io import write_pass_csv
-    from calib_core import SimulationSpec, schedule_for, simulate
+    from calib_core import simulate
 
     say = _Progress(False)
     try:
-        mount = np.eye(3)
-        if args.mount:
-            vals = [float(x) for x in args.mount.split(",")]
-            if len(vals) != 9:
-                raise ValueError("--mount needs 9 comma-separated numbers (row-major)")
-            mount = np.asarray(vals).reshape(3, 3)
-        by_mode: dict[str, Any] = {}
-        if args.bias_sun:
-            by_mode["sun"] = _triple(args.bias_sun, "bias-sun")
-        spec = SimulationSpec(
-            start_unix=iso_to_unix(args.start),
-            hours=args.hours,
-            step_s=args.step,
-            schedule=schedule_for(args.modes, args.ep_hours, args.sp_hours),
-            bias_nT=_triple(args.bias, "bias"),
-            drift_nT_per_day=_triple(args.drift, "drift"),
-            bias_by_mode_nT=by_mode,
-            noise_nT=args.noise,
-            external_nT=args.external,
-            jitter_deg=args.jitter_deg,
-            mtq_fraction=args.mtq_fraction,
-            gap_fraction=args.gap_fraction,
-            scale=_triple(args.scale, "scale"),
-            mount=mount,
-            altitude_km=args.altitude_km,
-            inclination_deg=args.inclination_deg,
-            seed=args.seed,
-        )
+        spec = _sim_spec(args)
         say(f"simulating {args.hours} h at {args.step} s ({args.modes})")
         sim = simulate(spec)
     except ValueError as exc:
@@ -221,6 +274,8 @@ def simulate_command(args: argparse.Namespace) -> int:
         r_km=tm.r_km if args.ephemeris else None,
         v_km_s=tm.v_km_s if args.ephemeris else None,
         mtq=tm.mtq,
+        temperature_C=tm.temperature_C,
+        hk=tm.hk,
     )
     files: list[str] = []
     if args.pass_hours:

@@ -92,3 +92,38 @@ def test_estimate_reports_bad_input_clearly(sim_dir: Path, tmp_path: Path) -> No
     badtle.write_text("1 25544U garbage\n")
     p = _magbias("estimate", str(bad), "--tle", str(badtle))
     assert p.returncode == 2 and "TLE" in p.stderr
+
+
+def test_simulate_full_model_flags_and_estimate_prints_the_terms(tmp_path: Path) -> None:
+    out = tmp_path / "full"
+    p = _magbias(
+        "simulate", "--out", str(out), "--hours", "24", "--step", "10", "--quaternions",
+        "--drift2", "2,-2,1", "--temperature-amplitude", "12", "--temperature-coeff", "5,-5,5",
+        "--battery-current", "2", "--battery-coeff", "20,-15,10", "--time-shift", "0.3",
+        "--scale", "0.01,-0.005,0.008",
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    truth = json.loads((out / "truth.json").read_text())
+    assert truth["drift2_nT_per_day2"] == [2.0, -2.0, 1.0] and truth["time_shift_s"] == 0.3
+    assert truth["regressors"]["temperature"]["coefficients_nT_per_unit"] == [5.0, -5.0, 5.0]
+    assert truth["regressors"]["hk_battery_A"]["coefficients_nT_per_unit"] == [20.0, -15.0, 10.0]
+    header = (out / "pass.csv").read_text().split("\n", 1)[0].split(",")
+    assert {"temperature", "hk_battery_A"} <= set(header)
+    cfg = tmp_path / "cfg.json"
+    est = {"regressors": ["temperature", "hk_battery_A"], "poly_degree": "auto"}
+    est["attitude_ls"] = {"full": True, "time_shift": True}
+    cfg.write_text(json.dumps({"estimation": est}))
+    p = _magbias(
+        "estimate", str(out / "pass.csv"), "--tle", str(out / "tle.txt"), "--method",
+        "attitude_ls", "--config", str(cfg), "--json", "--quiet",
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    text = p.stdout
+    assert "drift degree     " in text and "auto (Wald F-test" in text
+    assert "K temperature" in text and "K hk_battery_A" in text
+    assert "D x" in text and "time shift" in text
+    res = json.loads(text.strip().splitlines()[-1])
+    assert abs(res["time_shift_s"]["value"] - 0.3) <= 3 * res["time_shift_s"]["sigma"]
+    k = res["regressors"]["temperature"]
+    err = np.array(k["coefficients"]) - [5.0, -5.0, 5.0]
+    assert np.all(np.abs(err) <= 3.0 * np.array(k["sigma"])), k  # one day, every term: honest
