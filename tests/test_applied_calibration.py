@@ -241,3 +241,25 @@ def test_history_csv_has_the_model_columns(
     assert float(row["D_xy"]) == r.scale["matrix"][0][1] and row["D_valid"] == "true"
     assert int(row["poly_degree"]) == r.poly.degree and row["poly_degree_selection"] == "fixed"
     assert row["time_shift_s"] == ""  # twostep/attitude_ls without time_shift: null
+
+
+def test_dashboard_shows_the_model_terms(
+    client: TestClient, keys: dict[str, str], corrected_scene: dict[str, Any]
+) -> None:
+    from tests.test_ui_pages import elements, login
+
+    sc, r = corrected_scene["sc"], corrected_scene["result"]
+    login(client, keys["viewer"])
+    page = client.get(f"/ui/spacecraft/{sc}")
+    assert page.status_code == 200
+    html = page.text
+    (section,) = elements(html, "section", id="model")
+    assert f"Estimate {corrected_scene['estimate_id']} (attitude_ls)" in section["text"]
+    (deg,) = elements(html, "strong", **{"data-field": "degree"})
+    assert deg["text"].strip() == str(r.poly.degree)
+    (row,) = elements(html, "tr", **{"data-regressor": "temperature"})
+    k = r.regressors["temperature"]
+    assert f"{k['coefficients'][0]:.3g} ± {k['sigma'][0]:.3g}" in row["text"]
+    (scale,) = elements(html, "table", id="scale")
+    assert f"{r.scale['matrix'][0][1]:.2e}" in scale["text"]
+    assert "not estimated" in section["text"]  # no time shift in this estimate

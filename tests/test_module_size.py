@@ -14,7 +14,6 @@ KNOWN_EXCEPTIONS = frozenset(
     {
         "app/demo.py:seed_demo",
         "app/ui/plots.py:bias_history_svg",
-        "app/ui/views.py:spacecraft_page",
     }
 )
 

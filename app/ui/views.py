@@ -279,6 +279,8 @@ class SpacecraftPage:
     tle_lines: list[str]
     axes: list[AxisValue]
     current: dict[str, Any]
+    #: the latest estimate's full-model terms (:func:`model_terms`)
+    model: dict[str, Any]
     window_days: int
     t_range: tuple[float, float]
     method_filter: str | None
@@ -368,6 +370,85 @@ def _residual(
     return residual_plot.residual_svg(fine["buckets"], daily["buckets"], t_range), ""
 
 
+def _window(
+    session: Session, spacecraft_id: int, latest: Any, now: float, days: int | None
+) -> tuple[float, int]:
+    """(end of the page's window, its length in days): see :func:`spacecraft_page`."""
+    ends = [x for x in (est_svc.latest_data_unix(session, spacecraft_id),) if x is not None]
+    if latest is not None:
+        ends.append(latest.epoch_unix)
+    t1 = max(ends) if ends else now
+    if days is None:
+        first = _first_data_unix(session, spacecraft_id)
+        span_days = 0.0 if first is None else (t1 - first) / SECONDS_PER_DAY
+        days = next((d for d in WINDOW_DAYS if d >= span_days - 1e-6), DEFAULT_WINDOW_DAYS)
+        days = min(days, DEFAULT_WINDOW_DAYS)
+    return t1, days
+
+
+def _recent_passes(session: Session, spacecraft_id: int) -> tuple[list[dict[str, Any]], int]:
+    """The ten newest passes (newest first) and the number stored."""
+    recs, n_passes = pass_svc.list_passes(
+        session,
+        spacecraft_id,
+        limit=10,
+        offset=max(_pass_count(session, spacecraft_id) - 10, 0),
+    )
+    passes = [
+        {
+            "id": p.id,
+            "start": fmt_time(p.start_unix),
+            "end": fmt_time(p.end_unix),
+            "hours": f"{(p.end_unix - p.start_unix) / 3600:.1f}",
+            "samples": p.sample_count,
+            "modes": ", ".join(p.modes),
+            "columns": ", ".join(p.columns) or "–",
+        }
+        for p in reversed(recs)
+    ]
+    return passes, n_passes
+
+
+def _pm(value: float, sigma: float, valid: bool, fmt: str) -> dict[str, Any]:
+    return {"text": f"{value:{fmt}} ± {sigma:{fmt}}", "valid": bool(valid)}
+
+
+def model_terms(latest: Any) -> dict[str, Any]:
+    """The latest estimate's drift degree (and how it was chosen), K per regressor, D and dt,
+    formatted; {} without an estimate. Each cell: text and validity (invalid: never applied)."""
+    if latest is None:
+        return {}
+    r = latest.result or {}
+    poly = r.get("poly") or {}
+    sel = poly.get("degree_selection")
+    out: dict[str, Any] = {
+        "estimate_id": latest.id,
+        "method": r.get("method"),
+        "degree": poly.get("degree", 0),
+        "degree_how": f"auto: {sel.get('test', '')}" if sel else "configured",
+        "regressors": [],
+        "scale": None,
+        "time_shift": None,
+        "regressors_note": ((r.get("diagnostics") or {}).get("regressors") or {}).get("reason"),
+    }
+    for name, k in (r.get("regressors") or {}).items():
+        cells = [
+            _pm(c, s, v, ".3g")
+            for c, s, v in zip(k["coefficients"], k["sigma"], k["valid"], strict=True)
+        ]
+        out["regressors"].append({"name": name, "cells": cells, "reference": k["reference"]})
+    sc = r.get("scale")
+    if sc:
+        out["scale"] = [
+            [_pm(sc["matrix"][i][j], sc["sigma"][i][j], sc["valid"][i][j], ".2e") for j in range(3)]
+            for i in range(3)
+        ]
+    ts = r.get("time_shift_s")
+    if ts:
+        out["time_shift"] = _pm(ts["value"], ts["sigma"], ts["valid"], ".3f")
+    return out
+
+
 def spacecraft_page(
     session: Session,
     spacecraft_id: int,
@@ -384,15 +465,7 @@ def spacecraft_page(
     tle: TleRecord | None = sc_svc.latest_tle(session, spacecraft_id)
     axes, cur = current_axes(session, spacecraft_id)
     latest = _latest_estimate(session, spacecraft_id)
-    ends = [x for x in (est_svc.latest_data_unix(session, spacecraft_id),) if x is not None]
-    if latest is not None:
-        ends.append(latest.epoch_unix)
-    t1 = max(ends) if ends else now
-    if days is None:
-        first = _first_data_unix(session, spacecraft_id)
-        span_days = 0.0 if first is None else (t1 - first) / SECONDS_PER_DAY
-        days = next((d for d in WINDOW_DAYS if d >= span_days - 1e-6), DEFAULT_WINDOW_DAYS)
-        days = min(days, DEFAULT_WINDOW_DAYS)
+    t1, days = _window(session, spacecraft_id, latest, now, days)
     t0 = t1 - days * SECONDS_PER_DAY
     pad = 0.02 * (t1 - t0)
     t_range = (t0 - pad, t1 + pad)
@@ -417,24 +490,7 @@ def spacecraft_page(
     )
     timeline_svg = plots.mode_timeline_svg(segs, spans, t_range=t_range)
     residual_svg, residual_note = _residual(session, spacecraft_id, t0, t1, t_range)
-    recs, n_passes = pass_svc.list_passes(
-        session,
-        spacecraft_id,
-        limit=10,
-        offset=max(_pass_count(session, spacecraft_id) - 10, 0),
-    )
-    passes = [
-        {
-            "id": p.id,
-            "start": fmt_time(p.start_unix),
-            "end": fmt_time(p.end_unix),
-            "hours": f"{(p.end_unix - p.start_unix) / 3600:.1f}",
-            "samples": p.sample_count,
-            "modes": ", ".join(p.modes),
-            "columns": ", ".join(p.columns) or "–",
-        }
-        for p in reversed(recs)
-    ]
+    passes, n_passes = _recent_passes(session, spacecraft_id)
     jobs, _ = list_jobs(session, spacecraft_id=spacecraft_id, limit=RECENT_JOBS)
     rows = [job_row(j) for j in jobs]
     return SpacecraftPage(
@@ -446,6 +502,7 @@ def spacecraft_page(
         tle_lines=[ln for ln in (tle.line1, tle.line2) if ln] if tle is not None else [],
         axes=axes,
         current=cur,
+        model=model_terms(latest),
         window_days=days,
         t_range=t_range,
         method_filter=method,
