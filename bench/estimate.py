@@ -2,6 +2,7 @@
 
     python bench/estimate.py [--hours 24] [--rate 10] [--methods orbit_geometry,twostep,...]
                              [--reference-mean zero|igrf] [--full] [--per-mode]
+                             [--model] [--poly-degree 0|1|2|3|auto]
 
 Each method runs on a fresh copy of the telemetry (geometry not shared), so the time includes
 the ephemeris (SGP4 from the TLE), frames, Sun and IGRF-14. ``first_s`` is the first run on the
@@ -12,7 +13,12 @@ buffers to it): the peak of Python and numpy allocations during the estimate, ab
 the input telemetry already holds.
 The companion estimators (twostep, attitude_ls) work on 5 s block means (0.2 Hz) and, for a
 bias-only fit, also run the fit with D as a model check, so their time includes both fits.
-Targets: orbit_geometry <= 1 s and <= 500 MB; the companion estimators <= 3 s each.
+``--model``: the full sensor model, simulated and estimated: a 40 nT/day drift, a temperature
+term (5 nT/K over +-12 K) and a battery-current term (20 nT/A over +-2 A), D (~1 %) and a 0.3 s
+time shift; estimated with regressors ``temperature`` and ``hk_battery_A``, ``full: true``,
+``attitude_ls.time_shift: true`` and ``--poly-degree`` (default ``auto`` with ``--model``).
+Targets: orbit_geometry <= 1 s and <= 500 MB; the companion estimators <= 3 s each (attitude_ls
+with the full model included).
 """
 
 from __future__ import annotations
@@ -38,6 +44,17 @@ from calib_core import (
     simulate,
 )
 
+#: the simulated terms of ``--model``
+_MODEL_SPEC: dict[str, object] = {
+    "drift_nT_per_day": (40.0, -40.0, 40.0),
+    "temperature_amplitude_K": 12.0,
+    "temperature_coeff_nT_per_K": (5.0, -5.0, 5.0),
+    "battery_current_amplitude_A": 2.0,
+    "battery_coeff_nT_per_A": (20.0, -15.0, 10.0),
+    "scale": ((0.01, 0.002, 0.0), (0.002, -0.005, 0.001), (0.0, 0.001, 0.008)),
+    "time_shift_s": 0.3,
+}
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
@@ -47,7 +64,13 @@ def main() -> None:
     ap.add_argument("--reference-mean", default="zero", choices=["zero", "igrf"])
     ap.add_argument("--full", action="store_true", help="twostep/attitude_ls: estimate D too")
     ap.add_argument("--per-mode", action="store_true", help="one bias per mode (mixed schedule)")
+    ap.add_argument("--model", action="store_true", help="the full sensor model (see above)")
+    ap.add_argument("--poly-degree", default=None, help="0-3 or auto (--model: auto)")
     args = ap.parse_args()
+    model = _MODEL_SPEC if args.model else {}
+    degree: object = args.poly_degree or ("auto" if args.model else 0)
+    if degree != "auto":
+        degree = int(str(degree))
 
     t0 = time.perf_counter()
     sim = simulate(
@@ -56,6 +79,7 @@ def main() -> None:
             hours=args.hours,
             step_s=1.0 / args.rate,
             schedule=schedule_for("mixed" if args.per_mode else "earth"),
+            **model,
         )
     )
     tm_full = sim.telemetry
@@ -67,9 +91,11 @@ def main() -> None:
         {
             "estimation": {
                 "per_mode": args.per_mode,
+                "poly_degree": degree,
+                "regressors": ["temperature", "hk_battery_A"] if args.model else [],
                 "orbit_geometry": {"reference_mean": args.reference_mean},
-                "twostep": {"full": args.full},
-                "attitude_ls": {"full": args.full},
+                "twostep": {"full": args.full or args.model},
+                "attitude_ls": {"full": args.full or args.model, "time_shift": args.model},
             }
         }
     )
@@ -100,6 +126,14 @@ def main() -> None:
             f"{method:16s} {times[0]:8.3f} {min(times[1:]):9.3f} {peak / 1e6:8.1f}  "
             f"{res.valid_axes.tolist()!s:19s} {bias}"
         )
+        if args.model:
+            ts = res.time_shift_s
+            deg = res.poly.degree if res.poly is not None else None
+            print(
+                f"{'':16s} degree {deg}; K temperature "
+                f"{(res.regressors or {}).get('temperature', {}).get('coefficients')}; "
+                f"dt {None if ts is None else round(ts['value'], 3)}"
+            )
 
 
 if __name__ == "__main__":
