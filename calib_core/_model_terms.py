@@ -35,6 +35,10 @@ _DETERMINED_PRIOR_FRACTION = 0.5
 #: with dB/dt aliases into its coefficient; the coefficient's sigma includes this fraction of
 #: ``model_error_nT`` per regressor standard deviation (or per rms dB/dt) as a floor
 MODEL_ERROR_FRACTION = 0.5
+#: the same for ``twostep`` fitting D: seeing only |B|, it confounds the terms of D with a
+#: regressor locked to the orbital phase, and the aliasing is larger; bench/model_sweep.py
+#: (100 runs) needed 0.71 for every K within 3 sigma (twostep, 3-day EP, battery current)
+TWOSTEP_FULL_MODEL_ERROR_FRACTION = 0.75
 #: the same for the time shift (the reference-field error is nearly uncorrelated with dB/dt,
 #: which is dominated by the orbital rotation of the main field in the body frame)
 TIME_SHIFT_MODEL_ERROR_FRACTION = 0.1
@@ -149,19 +153,22 @@ def regressors_report(ctx: Context, fit: Fit, terms: Terms, usable: bool) -> dic
     A coefficient is valid when the regressor varied enough to be fitted, the data determine it
     (sigma below half the prior) and its term is known to ``max_sigma_nT`` over the data:
     sigma_K * max |h - h_ref| <= max_sigma_nT. Sigma_K includes the model-error floor
-    ``MODEL_ERROR_FRACTION * model_error_nT / std(h)``.
+    ``MODEL_ERROR_FRACTION * model_error_nT / std(h)`` (``TWOSTEP_FULL_MODEL_ERROR_FRACTION`` for
+    ``twostep`` with D).
     """
     if not terms.names:
         return None
     lay, cv = fit.layout, fit.covariance
     prior = lay.prior_sigma(ctx.config.bias_prior_nT)
+    twostep_d = fit.method == "twostep" and lay.full
+    fraction = TWOSTEP_FULL_MODEL_ERROR_FRACTION if twostep_d else MODEL_ERROR_FRACTION
     out: dict[str, Any] = {}
     for m, name in enumerate(terms.names):
         sl = slice(lay.reg.start + 3 * m, lay.reg.start + 3 * m + 3)
         s = terms.h_std[m] if terms.fitted[m] else 1.0
         k = fit.x[sl] / s
         # statistical (+) the model-error floor: an unmodelled field correlated with h
-        floor2 = (MODEL_ERROR_FRACTION * ctx.config.model_error_nT) ** 2
+        floor2 = (fraction * ctx.config.model_error_nT) ** 2
         sig = np.sqrt(np.clip(np.diag(cv.cov[sl, sl]), 0.0, None) + floor2) / s
         valid = (
             np.full(3, bool(terms.fitted[m]) and usable)
