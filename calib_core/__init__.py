@@ -7,6 +7,13 @@ start with ``_`` are internal.
 """
 
 from ._arrays import BoolArray, FloatArray
+from .calibration import (
+    AppliedTerms,
+    applied_terms,
+    calibrate,
+    regressor_columns,
+    regressor_part_nT,
+)
 from .config import (
     GAIN_PRESETS,
     METHODS,
@@ -90,6 +97,7 @@ __all__ = [
     "SECONDS_PER_DAY",
     "TIME_MAX_UNIX_S",
     "TIME_MIN_UNIX_S",
+    "AppliedTerms",
     "AttitudeLsConfig",
     "BiasPolynomial",
     "BoolArray",
@@ -121,6 +129,8 @@ __all__ = [
     "TleError",
     "TwostepConfig",
     "applicable_methods",
+    "applied_terms",
+    "calibrate",
     "dipole_axis_ecef",
     "dipole_latitude_deg",
     "estimate",
@@ -143,6 +153,8 @@ __all__ = [
     "propagate",
     "raan_for_ltan_deg",
     "reference_field_mag_nT",
+    "regressor_columns",
+    "regressor_part_nT",
     "schedule_for",
     "select_quiet",
     "simulate",

@@ -216,6 +216,14 @@ class Context:
         return select_quiet(self.t, r, sel_cfg, self.indices, position_ok=ok)
 
     @cached_property
+    def usable_without_torquer(self) -> BoolArray:
+        """:attr:`usable` without magnetorquer samples even with ``mtq: regress``: for an
+        estimator that fits no K (``orbit_geometry``), a kept torquer sample is pure error."""
+        if self.tm.mtq is None:
+            return self.usable
+        return np.asarray(self.usable & ~self.tm.mtq, dtype=bool)
+
+    @cached_property
     def regressor_values(self) -> FloatArray:
         """(N, m) the configured regressor columns (``estimation.regressors``), in their units.
 

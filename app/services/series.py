@@ -164,10 +164,10 @@ def series(
         oems = eph_svc.oems_for(session, spacecraft_id, lo, hi)
     session.close()
     acc = Accumulator.over(lo, hi, buckets)
-    for tm in corr_svc.iter_pass_slices(factory, plan):
+    for pid, tm in corr_svc.iter_pass_slices(factory, plan):
         t = tm.time_unix
         raw = tm.b_nT + corr_svc.onboard_of(plan, tm)
-        v = raw if quantity == "raw" else plan.correct(t, raw, tm.mode)
+        v = raw if quantity == "raw" else plan.correct_pass(pid, tm, raw)
         if quantity == "residual":
             try:
                 v = v - reference_field_mag_nT(tm, tles, mount, oems)
@@ -183,5 +183,7 @@ def series(
         "frame": "magnetometer",
         "unit": "nT",
         "estimate_ids": plan.applied_ids if quantity != "raw" else [],
+        "applied_terms": plan.applied_terms if quantity != "raw" else [],
+        "regressors_missing": plan.regressors_missing if quantity != "raw" else [],
         "buckets": acc.rows(),
     }

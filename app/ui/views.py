@@ -277,6 +277,8 @@ class SpacecraftPage:
     tle_lines: list[str]
     axes: list[AxisValue]
     current: dict[str, Any]
+    #: the latest estimate's full-model terms (:func:`model_terms`)
+    model: dict[str, Any]
     window_days: int
     t_range: tuple[float, float]
     method_filter: str | None
@@ -368,6 +370,46 @@ def _residual(
     return residual_plot.residual_svg(fine["buckets"], daily["buckets"], t_range), ""
 
 
+def _pm(value: float, sigma: float, valid: bool, fmt: str) -> dict[str, Any]:
+    return {"text": f"{value:{fmt}} ± {sigma:{fmt}}", "valid": bool(valid)}
+
+
+def model_terms(latest: Any) -> dict[str, Any]:
+    """The latest estimate's drift degree (and how it was chosen), K per regressor, D and dt,
+    formatted; {} without an estimate. Each cell: text and validity (invalid: never applied)."""
+    if latest is None:
+        return {}
+    r = latest.result or {}
+    poly = r.get("poly") or {}
+    sel = poly.get("degree_selection")
+    out: dict[str, Any] = {
+        "estimate_id": latest.id,
+        "method": r.get("method"),
+        "degree": poly.get("degree", 0),
+        "degree_how": f"auto: {sel.get('test', '')}" if sel else "configured",
+        "regressors": [],
+        "scale": None,
+        "time_shift": None,
+        "regressors_note": ((r.get("diagnostics") or {}).get("regressors") or {}).get("reason"),
+    }
+    for name, k in (r.get("regressors") or {}).items():
+        cells = [
+            _pm(c, s, v, ".3g")
+            for c, s, v in zip(k["coefficients"], k["sigma"], k["valid"], strict=True)
+        ]
+        out["regressors"].append({"name": name, "cells": cells, "reference": k["reference"]})
+    sc = r.get("scale")
+    if sc:
+        out["scale"] = [
+            [_pm(sc["matrix"][i][j], sc["sigma"][i][j], sc["valid"][i][j], ".2e") for j in range(3)]
+            for i in range(3)
+        ]
+    ts = r.get("time_shift_s")
+    if ts:
+        out["time_shift"] = _pm(ts["value"], ts["sigma"], ts["valid"], ".3f")
+    return out
+
+
 def spacecraft_page(
     session: Session,
     spacecraft_id: int,
@@ -413,6 +455,7 @@ def spacecraft_page(
         tle_lines=[ln for ln in (tle.line1, tle.line2) if ln] if tle is not None else [],
         axes=axes,
         current=cur,
+        model=model_terms(latest),
         window_days=days,
         t_range=t_range,
         method_filter=method,
