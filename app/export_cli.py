@@ -14,6 +14,7 @@ from app.db.models import Spacecraft
 from app.errors import ServiceError
 from app.products.http import meta_for, write_product
 from app.services import corrected as corr
+from app.services import corrected_formats as corr_fmt
 
 
 def export_command(args: argparse.Namespace) -> int:
@@ -45,9 +46,9 @@ def export_command(args: argparse.Namespace) -> int:
                 **corr.applied_meta(plan),
             }
             parts = (
-                corr.iter_corrected_csv(factory, plan)
+                corr_fmt.iter_corrected_csv(factory, plan)
                 if args.format == "csv"
-                else corr.iter_corrected_json(factory, plan, doc)
+                else corr_fmt.iter_corrected_json(factory, plan, doc)
             )
             with out.open("wb") as f:
                 for block in parts:

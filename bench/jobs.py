@@ -43,6 +43,7 @@ from app.db.migrate import upgrade_head  # noqa: E402
 from app.db.models import Spacecraft, TleRecord  # noqa: E402
 from app.db.session import make_engine, make_sessionmaker  # noqa: E402
 from app.services import corrected as corr  # noqa: E402
+from app.services import corrected_formats as corr_fmt  # noqa: E402
 from app.services import passes as pass_svc  # noqa: E402
 from app.services.estimates import estimation_params, store_estimates  # noqa: E402
 from app.services.spacecraft import validate_config  # noqa: E402
@@ -205,8 +206,11 @@ def export_rates(url: str, factory, sc: int, n_samples: int) -> dict:
     with factory() as s:
         plan = corr.plan_correction(s, sc, None, None)
     for name, it in (
-        ("in-process csv", lambda: corr.iter_corrected_csv(factory, plan)),
-        ("in-process json", lambda: corr.iter_corrected_json(factory, plan, {"estimate_ids": []})),
+        ("in-process csv", lambda: corr_fmt.iter_corrected_csv(factory, plan)),
+        (
+            "in-process json",
+            lambda: corr_fmt.iter_corrected_json(factory, plan, {"estimate_ids": []}),
+        ),
     ):
         t = time.perf_counter()
         size = sum(len(c) for c in it())

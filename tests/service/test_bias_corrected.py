@@ -15,6 +15,7 @@ from fastapi.testclient import TestClient
 
 from app.db.session import write_session
 from app.services import corrected as corr
+from app.services import corrected_formats as corr_fmt
 from app.services import passes as pass_svc
 from app.storage.codec import content_hash, encode_telemetry
 from app.telemetry_io import iter_samples_csv
@@ -258,7 +259,7 @@ def _stream_peak(app: FastAPI, sc: int) -> tuple[int, int]:
     tracemalloc.start()
     try:
         n = 0
-        for chunk in corr.iter_corrected_csv(app.state.sessionmaker, plan):
+        for chunk in corr_fmt.iter_corrected_csv(app.state.sessionmaker, plan):
             n += len(chunk)
         _, peak = tracemalloc.get_traced_memory()
     finally:

@@ -13,6 +13,7 @@ from app.api.problems import problem_responses
 from app.ids import Id
 from app.products import http as products
 from app.services import corrected as svc
+from app.services import corrected_formats as fmt_svc
 from calib_core import unix_to_iso
 
 router = APIRouter(prefix="/spacecraft/{spacecraft_id}/corrected", tags=["corrected"])
@@ -133,10 +134,10 @@ def corrected_samples(
             "onboard_source": plan.onboard_source,
         }
         return StreamingResponse(
-            svc.iter_corrected_json(factory, plan, meta_json, bias),
+            fmt_svc.iter_corrected_json(factory, plan, meta_json, bias),
             media_type="application/json",
             headers=headers,
         )
     return StreamingResponse(
-        svc.iter_corrected_csv(factory, plan, bias), media_type="text/csv", headers=headers
+        fmt_svc.iter_corrected_csv(factory, plan, bias), media_type="text/csv", headers=headers
     )
