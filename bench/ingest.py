@@ -7,11 +7,16 @@ a few magnetorquer flags), uploads them in one POST and prints:
 
 - samples/s end to end (from the first byte sent to the answer received),
 - stored bytes per sample (the compressed blob, from the answer's ``stored_bytes``),
+- ratios measured side by side in each round (min / median / max over the rounds): a new CSV
+  upload over HTTP to pyarrow's parse of the same CSV alone (``pyarrow.csv.read_csv``, in this
+  process, just before), the same for the same samples as Parquet (``pyarrow.parquet
+  .read_table``), and an identical re-upload of the same bytes to the new upload,
 - the in-process cost of each service step (parse, encode, hash) for the same body.
 
-Targets: >= 500,000 samples/s and <= 16 bytes/sample.
+Targets: >= 500,000 samples/s, <= 16 bytes/sample; CSV and Parquet <= 3x pyarrow; identical
+re-upload <= 0.2x a new upload.
 
-    python bench/ingest.py [--rows 864000] [--database-url postgresql+psycopg://...]
+    python bench/ingest.py [--rows 864000] [--repeat 5] [--database-url postgresql+psycopg://...]
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pacsv
+import pyarrow.parquet as pq
 
 from calib_core import iso_to_unix, unix_to_iso_array
 
@@ -43,6 +49,20 @@ TLE = [
 
 def day_csv(rows: int, seed: int = 1) -> bytes:
     """``rows`` samples at 10 Hz from 2026-03-20T00:00Z as CSV (time,bx,by,bz,mode,mtq)."""
+    sink = pa.BufferOutputStream()
+    pacsv.write_csv(day_table(rows, seed), sink, pacsv.WriteOptions(quoting_style="none"))
+    return sink.getvalue().to_pybytes()
+
+
+def day_parquet(rows: int, seed: int = 1) -> bytes:
+    """The samples of :func:`day_csv` as Parquet (pyarrow's defaults: snappy, dictionaries)."""
+    sink = pa.BufferOutputStream()
+    pq.write_table(day_table(rows, seed), sink)
+    return sink.getvalue().to_pybytes()
+
+
+def day_table(rows: int, seed: int = 1) -> pa.Table:
+    """The columns of :func:`day_csv` (time as ISO 8601 strings)."""
     rng = np.random.default_rng(seed)
     t = iso_to_unix("2026-03-20T00:00:00Z") + 0.1 * np.arange(rows)
     ph = 2 * np.pi * (t - t[0]) / 5900.0
@@ -67,9 +87,7 @@ def day_csv(rows: int, seed: int = 1) -> bytes:
             "mtq": mtq,
         }
     )
-    sink = pa.BufferOutputStream()
-    pacsv.write_csv(table, sink, pacsv.WriteOptions(quoting_style="none"))
-    return sink.getvalue().to_pybytes()
+    return table
 
 
 def _free_port() -> int:
@@ -103,16 +121,78 @@ def _profile(body: bytes) -> None:
     )
 
 
+def _mid(xs: list[float]) -> float:
+    return sorted(xs)[len(xs) // 2]
+
+
+def _upload(
+    conn: http.client.HTTPConnection, jh: dict, key: str, body: bytes, ctype: str, rows: int
+) -> tuple[float, float, int]:
+    """A new spacecraft, a new upload of ``body`` (201) and an identical re-upload (200):
+    (seconds new, seconds again, stored bytes)."""
+    sc = {"name": f"BENCH-{os.getpid()}-{time.time_ns()}", "norad_id": 25544, "tle": TLE}
+    st, raw = _request(conn, "POST", "/api/v1/spacecraft", json.dumps(sc).encode(), jh)
+    assert st == 201, raw
+    url = f"/api/v1/spacecraft/{json.loads(raw)['id']}/passes"
+    op = {"Authorization": f"Bearer {key}", "Content-Type": ctype}
+    t0 = time.perf_counter()
+    st, raw = _request(conn, "POST", url, body, op)
+    new_s = time.perf_counter() - t0
+    assert st == 201, raw[:2000]
+    p = json.loads(raw)
+    assert p["samples"] == rows
+    t0 = time.perf_counter()
+    st, again = _request(conn, "POST", url, body, op)
+    again_s = time.perf_counter() - t0
+    assert st == 200 and json.loads(again) == p, again[:2000]
+    return new_s, again_s, int(p["stored_bytes"])
+
+
+def _rounds(
+    conn: http.client.HTTPConnection,
+    jh: dict,
+    key: str,
+    body: bytes,
+    parquet: bytes,
+    rows: int,
+    repeat: int,
+) -> list[dict[str, float]]:
+    """Per round, side by side: pyarrow's CSV parse, the CSV uploads, pyarrow's Parquet read,
+    the Parquet uploads (seconds)."""
+    out = []
+    for i in range(repeat):
+        r: dict[str, float] = {}
+        t0 = time.perf_counter()
+        pacsv.read_csv(pa.BufferReader(body))
+        r["pa_csv"] = time.perf_counter() - t0
+        r["csv"], r["csv_again"], stored = _upload(conn, jh, key, body, "text/csv", rows)
+        t0 = time.perf_counter()
+        pq.read_table(pa.BufferReader(parquet))
+        r["pa_pq"] = time.perf_counter() - t0
+        pq_type = "application/vnd.apache.parquet"
+        r["pq"], r["pq_again"], _ = _upload(conn, jh, key, parquet, pq_type, rows)
+        r["stored"] = stored
+        print(
+            f"round {i + 1}: CSV {r['csv']:.3f} s ({rows / r['csv']:,.0f} samples/s; pyarrow "
+            f"{r['pa_csv']:.3f} s; identical again {r['csv_again']:.3f} s), Parquet "
+            f"{r['pq']:.3f} s (pyarrow {r['pa_pq']:.3f} s; again {r['pq_again']:.3f} s), "
+            f"stored {stored / rows:.2f} B/sample"
+        )
+        out.append(r)
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rows", type=int, default=864_000)
     ap.add_argument("--database-url", default=None, help="default: a temporary SQLite file")
-    ap.add_argument("--repeat", type=int, default=3, help="uploads (each to a new spacecraft)")
+    ap.add_argument("--repeat", type=int, default=5, help="rounds (each to new spacecraft)")
     ap.add_argument("--no-profile", action="store_true", help="skip the in-process step timing")
     args = ap.parse_args()
 
     t = time.perf_counter()
     body = day_csv(args.rows)
+    parquet = day_parquet(args.rows)
     print(
         f"generated {args.rows:,} rows, {len(body) / 1e6:.1f} MB CSV "
         f"in {time.perf_counter() - t:.1f} s"
@@ -170,40 +250,26 @@ def main() -> int:
                 jh,
             )
             assert st == 201, raw
-            op = {"Authorization": f"Bearer {json.loads(raw)['key']}", "Content-Type": "text/csv"}
-            rates = []
-            for i in range(args.repeat):
-                sc = {
-                    "name": f"BENCH-{os.getpid()}-{time.time_ns()}",
-                    "norad_id": 25544,
-                    "tle": TLE,
-                }
-                st, raw = _request(conn, "POST", "/api/v1/spacecraft", json.dumps(sc).encode(), jh)
-                assert st == 201, raw
-                sc_id = json.loads(raw)["id"]
-                t0 = time.perf_counter()
-                st, raw = _request(conn, "POST", f"/api/v1/spacecraft/{sc_id}/passes", body, op)
-                dt = time.perf_counter() - t0
-                assert st == 201, raw[:2000]
-                p = json.loads(raw)
-                assert p["samples"] == args.rows
-                rates.append(args.rows / dt)
-                print(
-                    f"upload {i + 1}: {dt:.3f} s, {args.rows / dt:,.0f} samples/s, "
-                    f"{len(body) / dt / 1e6:.0f} MB/s, stored {p['stored_bytes'] / args.rows:.2f} "
-                    "bytes/sample"
-                )
-                t0 = time.perf_counter()
-                st, raw = _request(conn, "POST", f"/api/v1/spacecraft/{sc_id}/passes", body, op)
-                assert st == 200, raw[:2000]
-                print(f"  identical re-upload (200): {time.perf_counter() - t0:.3f} s")
-            median = sorted(rates)[len(rates) // 2]
-            per_sample = p["stored_bytes"] / args.rows
+            key = json.loads(raw)["key"]
+            rows = _rounds(conn, jh, key, body, parquet, args.rows, args.repeat)
+            p_stored = rows[-1]["stored"]
+            rates = [args.rows / r["csv"] for r in rows]
             print(
-                f"RESULT: best {max(rates):,.0f} samples/s, median {median:,.0f} samples/s end "
-                f"to end (target >= 500,000); stored {per_sample:.2f} bytes/sample "
+                f"RESULT: best {max(rates):,.0f} samples/s, median {_mid(rates):,.0f} samples/s "
+                f"end to end (target >= 500,000); stored {p_stored / args.rows:.2f} bytes/sample "
                 f"(target <= 16); database {url.split(':')[0]}"
             )
+            for label, num, den, target in (
+                ("CSV over HTTP / pyarrow.csv.read_csv", "csv", "pa_csv", "<= 3"),
+                ("Parquet over HTTP / pyarrow.parquet.read_table", "pq", "pa_pq", "<= 3"),
+                ("identical CSV re-upload / new CSV upload", "csv_again", "csv", "<= 0.2"),
+                ("identical Parquet re-upload / new Parquet upload", "pq_again", "pq", "<= 0.2"),
+            ):
+                ratios = [r[num] / r[den] for r in rows]
+                print(
+                    f"RATIO {label}: min {min(ratios):.2f} median {_mid(ratios):.2f} "
+                    f"max {max(ratios):.2f} (target {target})"
+                )
             for line in (Path(tmp) / "serve.err").read_text().splitlines():
                 if '"magbias.ingest"' in line:
                     d = json.loads(line)

@@ -87,6 +87,44 @@ def test_identical_reupload_returns_stored_pass(client: TestClient, app, sc, ope
     assert table_counts(app)["passes"] == 1 and table_counts(app)["pass_data"] == 1
 
 
+def test_identical_body_is_answered_before_parsing(
+    client: TestClient, app, sc, admin, operator, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from app.services import passes as pass_svc
+
+    tm = make_telemetry(n=40)
+    body = telemetry_csv(tm)
+    first = client.post(_url(sc), content=body, headers={**operator, **CSV})
+    assert first.status_code == 201, first.text
+    parsed: list[int] = []
+    real = pass_svc.prepare_pass
+
+    def counting(*args: Any, **kwargs: Any) -> pass_svc.PreparedPass:
+        parsed.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(pass_svc, "prepare_pass", counting)
+    again = client.post(_url(sc), content=body, headers={**operator, **CSV})
+    assert again.status_code == 200 and again.json() == first.json()
+    assert parsed == []  # recognised by the body hash
+    # other bytes with the same samples go through the parser and find the content hash
+    as_json = client.post(
+        _url(sc), content=telemetry_json(tm, time_format="unix"), headers={**operator, **JSON}
+    )
+    assert as_json.status_code == 200 and as_json.json() == first.json() and parsed == [1]
+    # the same bytes under a narrower sensor range are validated again, as a first upload is
+    peak = float(np.max(np.linalg.norm(tm.b_nT, axis=1)))
+    r = client.patch(
+        f"/api/v1/spacecraft/{sc['id']}",
+        json={"config": {"sensor_range_nT": peak - 1000.0}},
+        headers=admin,
+    )
+    assert r.status_code == 200, r.text
+    problem_of(client.post(_url(sc), content=body, headers={**operator, **CSV}), 422)
+    assert parsed == [1, 1]
+    assert table_counts(app)["passes"] == 1
+
+
 def test_same_content_on_another_spacecraft_is_a_new_pass(
     client: TestClient, sc, admin, operator
 ) -> None:

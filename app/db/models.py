@@ -69,6 +69,7 @@ class Pass(Base):
     __table_args__ = (
         UniqueConstraint("spacecraft_id", "content_hash"),
         Index("ix_passes_spacecraft_id_start_unix", "spacecraft_id", "start_unix"),
+        Index("ix_passes_spacecraft_id_body_hash", "spacecraft_id", "body_hash"),
     )
 
     id: Mapped[int] = mapped_column(BigId, primary_key=True)
@@ -84,6 +85,9 @@ class Pass(Base):
     columns: Mapped[list[str]] = mapped_column(JSON)
     #: sha256 hex of the canonical sample serialisation (app.storage.codec.content_hash)
     content_hash: Mapped[str] = mapped_column(String(64))
+    #: sha256 hex of the raw upload body under its parse key (app.services.passes.upload_hasher);
+    #: recognises an identical re-upload before parsing. None for passes stored otherwise
+    body_hash: Mapped[str | None] = mapped_column(String(64), nullable=True)
     #: size of the stored blob, bytes
     stored_bytes: Mapped[int] = mapped_column(Integer)
     created_at: Mapped[dt.datetime] = mapped_column(UtcDateTime(), default=utcnow)

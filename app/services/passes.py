@@ -6,10 +6,17 @@ check-then-insert in :func:`store_pass` is serialised per spacecraft: on Postgre
 lock on the spacecraft (``SELECT ... FOR UPDATE``), on SQLite by starting the transaction as a
 writer (``BEGIN IMMEDIATE``); the unique constraint (spacecraft_id, content_hash) backs it up,
 and a racing identical upload that hits it is answered with the stored pass.
+
+An identical re-upload of the same bytes is recognised before any parsing: the route hashes the
+body while reading it (:func:`upload_hasher`, sha256 keyed with everything that decides the
+parse: content type, validation limits, the rules' version) and :func:`pass_by_body_hash`
+finds the pass stored from those bytes. The same bytes under the same key parse to the same
+samples, so the answer is the one the full path would give (200 with the stored pass).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass
 from typing import Any
@@ -42,6 +49,8 @@ class PreparedPass:
     telemetry: Telemetry
     blob: bytes
     content_hash: str
+    #: :func:`upload_hasher` digest of the body it was parsed from (None: not from a body)
+    body_hash: str | None = None
 
     @property
     def start_unix(self) -> float:
@@ -74,8 +83,10 @@ def prepare_pass(
     quaternion_tolerance: float,
     max_samples: int,
     max_decoded_bytes: int = 512 << 20,
+    body_hash: str | None = None,
 ) -> PreparedPass:
     """Parse and validate an upload body (telemetry.md) and encode it for storage.
+    ``body_hash``: the body's :func:`upload_hasher` digest, stored with the pass.
 
     Raises PassInvalidError (422, naming row/line/column), PayloadTooLargeError (413; also
     when a compressed body decodes to more than ``max_decoded_bytes``) or
@@ -107,7 +118,46 @@ def prepare_pass(
     if len(tm) == 0:
         raise PassInvalidError("the pass holds no samples", row=None, line=None, column=None)
     check_mode_labels(tm)
-    return PreparedPass(telemetry=tm, blob=encode_telemetry(tm), content_hash=content_hash(tm))
+    return PreparedPass(
+        telemetry=tm, blob=encode_telemetry(tm), content_hash=content_hash(tm), body_hash=body_hash
+    )
+
+
+#: version of the parse and validation rules in :func:`upload_hasher`'s key: bump it when a
+#: change may parse the same bytes differently (then every body is parsed again once)
+UPLOAD_RULES_VERSION = 1
+
+
+def upload_hasher(
+    content_type: str,
+    *,
+    sensor_range_nT: float,
+    quaternion_tolerance: float,
+    max_samples: int,
+    max_decoded_bytes: int,
+) -> hashlib._Hash:
+    """A sha256 to feed the raw body (while it is read): its key (content type, validation
+    limits, rules version) comes first, so equal digests mean the same bytes parsed the same
+    way."""
+    key = (
+        f"magbias-upload {UPLOAD_RULES_VERSION}\n{content_type}\n{sensor_range_nT!r}\n"
+        f"{quaternion_tolerance!r}\n{max_samples}\n{max_decoded_bytes}\n"
+    )
+    return hashlib.sha256(key.encode("utf-8"))
+
+
+def pass_by_body_hash(
+    factory: sessionmaker[Session], spacecraft_id: int, body_hash: str
+) -> Pass | None:
+    """The pass of the spacecraft stored from a body with this :func:`upload_hasher` digest."""
+    with factory() as s:
+        return (
+            s.execute(
+                select(Pass).where(Pass.spacecraft_id == spacecraft_id, Pass.body_hash == body_hash)
+            )
+            .scalars()
+            .first()
+        )
 
 
 def check_mode_labels(tm: Telemetry) -> None:
@@ -186,6 +236,7 @@ def store_pass(
                 modes=tm.modes_present,
                 columns=optional_columns(tm),
                 content_hash=prepared.content_hash,
+                body_hash=prepared.body_hash,
                 stored_bytes=len(prepared.blob),
             )
             s.add(p)

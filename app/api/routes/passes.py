@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 import time
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, Query, Request, Response, status
 from sqlalchemy.orm import Session, sessionmaker
@@ -27,6 +27,9 @@ from app.errors import InvalidInputError, PayloadTooLargeError
 from app.ids import Id
 from app.services import passes as svc
 from app.services import spacecraft as sc_svc
+
+if TYPE_CHECKING:
+    from hashlib import _Hash as Hasher
 
 router = APIRouter(prefix="/spacecraft/{spacecraft_id}/passes", tags=["passes"])
 _log = logging.getLogger("magbias.ingest")
@@ -73,9 +76,10 @@ _INVALID_PASS_EXAMPLE = {
 }
 
 
-async def _read_body(request: Request, limit: int) -> bytes:
+async def _read_body(request: Request, limit: int, hasher: Hasher | None = None) -> bytes:
     """The request body, refusing (413) beyond ``limit`` bytes: from Content-Length before
-    reading anything, and by counting while streaming (stops reading early)."""
+    reading anything, and by counting while streaming (stops reading early). ``hasher`` is
+    fed every chunk as it arrives."""
     declared = request.headers.get("content-length")
     if declared is not None:
         try:
@@ -99,6 +103,8 @@ async def _read_body(request: Request, limit: int) -> bytes:
                 f"the body exceeds the limit of {limit} bytes (MAGBIAS_MAX_UPLOAD_BYTES)"
             )
         chunks.append(chunk)
+        if hasher is not None:
+            hasher.update(chunk)
     return b"".join(chunks)
 
 
@@ -142,16 +148,37 @@ async def upload_pass(
 ) -> PassOut:
     t0 = time.perf_counter()
     sensor_range_nT = await run_in_threadpool(_sensor_range, session_factory, spacecraft_id)
-    body = await _read_body(request, settings.max_upload_bytes)
+    content_type = request.headers.get("content-type", "")
+    limits: dict[str, Any] = {
+        "sensor_range_nT": sensor_range_nT,
+        "quaternion_tolerance": settings.quaternion_norm_tolerance,
+        "max_samples": settings.max_pass_samples,
+        "max_decoded_bytes": settings.max_upload_bytes,
+    }
+    hasher = svc.upload_hasher(content_type, **limits)
+    body = await _read_body(request, settings.max_upload_bytes, hasher)
     t1 = time.perf_counter()
+    body_hash = hasher.hexdigest()
+    same = await run_in_threadpool(svc.pass_by_body_hash, session_factory, spacecraft_id, body_hash)
+    if same is not None:  # these bytes were stored before: the answer of an identical upload
+        _log.info(
+            "pass %d of spacecraft %d: identical body to the stored pass",
+            same.id,
+            spacecraft_id,
+            extra={
+                "spacecraft_id": spacecraft_id,
+                "pass_id": same.id,
+                "new_pass": False,
+                "body_bytes": len(body),
+                "read_ms": round((t1 - t0) * 1e3, 1),
+                "prepare_ms": 0.0,
+                "store_ms": round((time.perf_counter() - t1) * 1e3, 1),
+            },
+        )
+        response.status_code = status.HTTP_200_OK
+        return PassOut.of(same)
     prepared = await run_in_threadpool(
-        svc.prepare_pass,
-        body,
-        request.headers.get("content-type", ""),
-        sensor_range_nT=sensor_range_nT,
-        quaternion_tolerance=settings.quaternion_norm_tolerance,
-        max_samples=settings.max_pass_samples,
-        max_decoded_bytes=settings.max_upload_bytes,
+        svc.prepare_pass, body, content_type, body_hash=body_hash, **limits
     )
     t2 = time.perf_counter()
     size = len(body)
