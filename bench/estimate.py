@@ -13,6 +13,10 @@ the input telemetry already holds.
 The companion estimators (twostep, attitude_ls) work on 5 s block means (0.2 Hz) and, for a
 bias-only fit, also run the fit with D as a model check, so their time includes both fits.
 Targets: orbit_geometry <= 1 s and <= 500 MB; the companion estimators <= 3 s each.
+
+``--all-rounds K`` then times ``estimate_all`` (method ``all``: one shared geometry) side by
+side with each single method, K rounds, and prints per round the ratio of ``all`` to the
+slowest single method of that round, min / median / max. Target <= 1.5.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ import sys
 import time
 import tracemalloc
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -33,6 +38,7 @@ from calib_core import (
     EstimationConfig,
     SimulationSpec,
     estimate,
+    estimate_all,
     iso_to_unix,
     schedule_for,
     simulate,
@@ -47,6 +53,7 @@ def main() -> None:
     ap.add_argument("--reference-mean", default="zero", choices=["zero", "igrf"])
     ap.add_argument("--full", action="store_true", help="twostep/attitude_ls: estimate D too")
     ap.add_argument("--per-mode", action="store_true", help="one bias per mode (mixed schedule)")
+    ap.add_argument("--all-rounds", type=int, default=3, help="rounds of the 'all' comparison")
     args = ap.parse_args()
 
     t0 = time.perf_counter()
@@ -100,6 +107,34 @@ def main() -> None:
             f"{method:16s} {times[0]:8.3f} {min(times[1:]):9.3f} {peak / 1e6:8.1f}  "
             f"{res.valid_axes.tolist()!s:19s} {bias}"
         )
+    methods = [m for m in args.methods.split(",") if m]
+    if args.all_rounds > 0:
+        _compare_all(tm, sim.tle, cfg, methods, args.all_rounds)
+
+
+def _compare_all(tm: Any, tle: Any, cfg: EstimationConfig, methods: list[str], k: int) -> None:
+    """``estimate_all`` against the slowest single method, timed side by side per round."""
+    ratios = []
+    for i in range(k):
+        single = {}
+        for method in methods:
+            gc.collect()
+            t1 = time.perf_counter()
+            estimate(dataclasses.replace(tm), [tle], cfg, method=method)
+            single[method] = time.perf_counter() - t1
+        gc.collect()
+        t1 = time.perf_counter()
+        estimate_all(dataclasses.replace(tm), [tle], cfg)
+        all_s = time.perf_counter() - t1
+        slowest = max(single, key=lambda m: single[m])
+        ratios.append(all_s / single[slowest])
+        each = ", ".join(f"{m} {s:.3f} s" for m, s in single.items())
+        print(f"round {i + 1}: all {all_s:.3f} s; {each}; all / {slowest} {ratios[-1]:.2f}")
+    ratios.sort()
+    print(
+        f"RATIO all / slowest single method: min {ratios[0]:.2f} median "
+        f"{ratios[len(ratios) // 2]:.2f} max {ratios[-1]:.2f} (target <= 1.5)"
+    )
 
 
 if __name__ == "__main__":

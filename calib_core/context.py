@@ -76,6 +76,29 @@ class Context:
                 other.__dict__.pop(key, None)
         return other
 
+    #: cached geometry that depends on the samples and the TLEs only (not on the configuration)
+    _SHARED = (
+        "_ephemeris",
+        "sun_unit",
+        "lvlh_rows",
+        "sp_rows",
+        "attitude_rows",
+        "attitude_known",
+        "b_ref_eci_nT",
+        "b_ref_body_nT",
+        "b_ref_norm_nT",
+    )
+
+    def adopt_geometry(self, other: Context) -> None:
+        """Keep the configuration-independent geometry that ``other`` (made by
+        :meth:`with_config` from this context) has computed, so that the next context made
+        from this one starts with it."""
+        if other.tm is not self.tm:
+            raise ValueError("adopt_geometry needs a context of the same telemetry")
+        for key in self._SHARED:
+            if key in other.__dict__ and key not in self.__dict__:
+                self.__dict__[key] = other.__dict__[key]
+
     #: cached per-sample geometry that a subset can slice instead of recomputing
     _PER_SAMPLE = (
         "b_body_nT",

@@ -166,7 +166,8 @@ def estimate_all(
     config: EstimationConfig,
     progress: ProgressFn | None = None,
 ) -> Comparison:
-    """Run every applicable method on the same data (one shared geometry context)."""
+    """Run every applicable method on the same data with one geometry: the ephemeris, attitude,
+    Sun and IGRF-14 field computed for the first method are reused by the others."""
     say = progress or (lambda _msg: None)
     say(f"preparing geometry for {len(tm)} samples")
     base = Context(tm, tles, config)
@@ -185,4 +186,5 @@ def estimate_all(
             results[m] = _run(m, ctx)
         except EstimationInputError as exc:
             skipped[m] = str(exc)
+        base.adopt_geometry(ctx)  # the next method starts from the geometry computed so far
     return Comparison(results=results, skipped=skipped)
