@@ -171,3 +171,51 @@ def test_limited_key_checks_and_cli(
     problem_of(client.get(f"{API}/spacecraft/{fleet['other']}", headers=h), 404)
     keys = client.get(API + "/keys", headers=admin).json()
     assert {k["name"]: k["spacecraft"] for k in keys}["cli-scoped"] == [fleet["own_name"]]
+
+
+def test_a_request_authenticates_in_one_query_and_sees_revocation_at_once(
+    client: TestClient, app: FastAPI, admin: dict[str, str]
+) -> None:
+    from sqlalchemy import event
+
+    from app.errors import UnauthorizedError
+    from app.services.auth import authenticate_request, create_key, revoke_key
+
+    a_id, a_name = _sc(client, admin)
+    b_id, b_name = _sc(client, admin)
+    factory = app.state.sessionmaker
+    with write_session(factory) as s:
+        rec, key = create_key(s, name="two-sc", role="viewer", spacecraft=[a_name, b_name])
+        key_id = rec.id
+    with write_session(factory) as s:
+        _free, open_key = create_key(s, name="fleet", role="operator")
+    statements: list[str] = []
+
+    def seen(conn: object, cursor: object, sql: str, *args: object) -> None:
+        statements.append(sql)
+
+    engine = factory.kw["bind"]
+    event.listen(engine, "before_cursor_execute", seen)
+    try:
+        first = authenticate_request(factory, key)  # also records the first use (an UPDATE)
+        statements.clear()
+        again = authenticate_request(factory, key)
+        # one query (SQLite sessions also send their BEGIN)
+        assert [s.split()[0] for s in statements if s.split()[0] != "BEGIN"] == ["SELECT"]
+        fleet = authenticate_request(factory, open_key)
+    finally:
+        event.remove(engine, "before_cursor_execute", seen)
+    assert first == again
+    assert (again.name, again.role, again.spacecraft_ids) == (
+        "two-sc",
+        "viewer",
+        frozenset({a_id, b_id}),
+    )
+    assert (fleet.role, fleet.spacecraft_ids) == ("operator", None)
+    with write_session(factory) as s:
+        revoke_key(s, key_id)
+        s.commit()
+    with pytest.raises(UnauthorizedError):
+        authenticate_request(factory, key)
+    with pytest.raises(UnauthorizedError):
+        authenticate_request(factory, "mbk_not-a-key")

@@ -122,26 +122,53 @@ def authenticate(session: Session, key: str | None) -> Principal:
 def record_use(factory: sessionmaker[Session], rec: ApiKey) -> None:
     """Set ``last_used_at`` of ``rec`` to now, at most every LAST_USED_RESOLUTION_S (so that
     most requests write nothing). A database too busy to take the write skips it."""
+    _record_use(factory, rec.id, rec.last_used_at)
+
+
+def _record_use(factory: sessionmaker[Session], key_id: int, last: dt.datetime | None) -> None:
     from app.db.session import write_session
 
     now = utcnow()
-    last = rec.last_used_at
     if last is not None and (now - last).total_seconds() < LAST_USED_RESOLUTION_S:
         return
     try:
         with write_session(factory) as s:
-            s.execute(update(ApiKey).where(ApiKey.id == rec.id).values(last_used_at=now))
+            s.execute(update(ApiKey).where(ApiKey.id == key_id).values(last_used_at=now))
             s.commit()
     except OperationalError as exc:  # never fail a request for its bookkeeping
-        _log.warning("last use of key %s not recorded: %s", rec.id, exc.__class__.__name__)
+        _log.warning("last use of key %s not recorded: %s", key_id, exc.__class__.__name__)
 
 
 def authenticate_request(factory: sessionmaker[Session], key: str | None) -> Principal:
-    """:func:`authenticate` in a short session of its own, recording the key's last use."""
+    """:func:`authenticate` in a short session of its own, recording the key's last use.
+
+    One query per request (the key joined with its spacecraft), read at every request so that
+    a revocation takes effect at once in every process; no cache."""
+    if not key:
+        raise UnauthorizedError("an API key is required: send 'Authorization: Bearer <key>'")
+    # one row per spacecraft the key is limited to, or one with a NULL spacecraft
+    query = (
+        select(
+            ApiKey.id,
+            ApiKey.name,
+            ApiKey.role,
+            ApiKey.revoked_at,
+            ApiKey.last_used_at,
+            KeySpacecraft.spacecraft_id,
+        )
+        .outerjoin(KeySpacecraft, KeySpacecraft.key_id == ApiKey.id)
+        .where(ApiKey.key_sha256 == hash_key(key))
+    )
     with factory() as session:
-        rec = active_key(session, key)
-        principal = principal_of(session, rec)
-    record_use(factory, rec)
+        rows = session.execute(query).all()
+    if not rows or rows[0].revoked_at is not None:
+        raise UnauthorizedError("unknown or revoked API key")
+    first = rows[0]
+    limited = frozenset(int(r.spacecraft_id) for r in rows if r.spacecraft_id is not None)
+    principal = Principal(
+        key_id=int(first.id), name=first.name, role=first.role, spacecraft_ids=limited or None
+    )
+    _record_use(factory, principal.key_id, first.last_used_at)
     return principal
 
 
