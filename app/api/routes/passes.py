@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, Query, Request, Response, status
 from sqlalchemy.orm import Session, sessionmaker
@@ -30,6 +30,9 @@ from app.services import passes as svc
 from app.services import spacecraft as sc_svc
 from app.services.upload_memory import Reservation, UploadMemoryBudget
 from app.telemetry_io import memory_bound
+
+if TYPE_CHECKING:
+    from hashlib import _Hash as Hasher
 
 router = APIRouter(prefix="/spacecraft/{spacecraft_id}/passes", tags=["passes"])
 _log = logging.getLogger("magbias.ingest")
@@ -77,12 +80,16 @@ _INVALID_PASS_EXAMPLE = {
 
 
 async def read_body(
-    request: Request, limit: int, reserve: Callable[[int], None] | None = None
+    request: Request,
+    limit: int,
+    reserve: Callable[[int], None] | None = None,
+    hasher: Hasher | None = None,
 ) -> bytes:
     """The request body, refusing (413) beyond ``limit`` bytes: from Content-Length before
     reading anything, and by counting while streaming (stops reading early). ``reserve`` is
     called with the byte count to hold memory for: the Content-Length before reading, else the
-    bytes received so far as they grow (it may raise to refuse the body)."""
+    bytes received so far as they grow (it may raise to refuse the body); ``hasher`` is fed
+    every chunk as it arrives."""
     declared = request.headers.get("content-length")
     if declared is not None:
         try:
@@ -110,7 +117,26 @@ async def read_body(
         if reserve is not None and declared is None:
             reserve(total)
         chunks.append(chunk)
+        if hasher is not None:
+            hasher.update(chunk)
     return b"".join(chunks)
+
+
+def _log_identical(pass_id: int, spacecraft_id: int, body_bytes: int, t0: float, t1: float) -> None:
+    _log.info(
+        "pass %d of spacecraft %d: identical body to the stored pass",
+        pass_id,
+        spacecraft_id,
+        extra={
+            "spacecraft_id": spacecraft_id,
+            "pass_id": pass_id,
+            "new_pass": False,
+            "body_bytes": body_bytes,
+            "read_ms": round((t1 - t0) * 1e3, 1),
+            "prepare_ms": 0.0,
+            "store_ms": round((time.perf_counter() - t1) * 1e3, 1),
+        },
+    )
 
 
 def _body_reserve(held: Reservation, content_type: str) -> Callable[[int], None]:
@@ -167,20 +193,33 @@ async def upload_pass(
     sensor_range_nT = await run_in_threadpool(_sensor_range, session_factory, spacecraft_id)
     content_type = request.headers.get("content-type", "")
     budget: UploadMemoryBudget = request.app.state.upload_memory
+    limits: dict[str, Any] = {
+        "sensor_range_nT": sensor_range_nT,
+        "quaternion_tolerance": settings.quaternion_norm_tolerance,
+        "max_samples": settings.max_pass_samples,
+        "max_decoded_bytes": settings.max_upload_bytes,
+    }
+    hasher = svc.upload_hasher(content_type, **limits)
     with budget.reservation() as held:
         body = await read_body(
-            request, settings.max_upload_bytes, _body_reserve(held, content_type)
+            request, settings.max_upload_bytes, _body_reserve(held, content_type), hasher
         )
         t1 = time.perf_counter()
+        body_hash = hasher.hexdigest()
+        same = await run_in_threadpool(
+            svc.pass_by_body_hash, session_factory, spacecraft_id, body_hash
+        )
+        if same is not None:  # these bytes were stored before: the answer of an identical upload
+            _log_identical(same.id, spacecraft_id, len(body), t0, t1)
+            response.status_code = status.HTTP_200_OK
+            return PassOut.of(same)
         prepared = await run_in_threadpool(
             svc.prepare_pass,
             body,
             content_type,
-            sensor_range_nT=sensor_range_nT,
-            quaternion_tolerance=settings.quaternion_norm_tolerance,
-            max_samples=settings.max_pass_samples,
-            max_decoded_bytes=settings.max_upload_bytes,
+            body_hash=body_hash,
             reserve=held.ensure,
+            **limits,
         )
         t2 = time.perf_counter()
         size = len(body)
