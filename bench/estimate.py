@@ -19,6 +19,10 @@ time shift; estimated with regressors ``temperature`` and ``hk_battery_A``, ``fu
 ``attitude_ls.time_shift: true`` and ``--poly-degree`` (default ``auto`` with ``--model``).
 Targets: orbit_geometry <= 1 s and <= 500 MB; the companion estimators <= 3 s each (attitude_ls
 with the full model included).
+
+``--all-rounds K`` then times ``estimate_all`` (method ``all``: one shared geometry) side by
+side with each single method, K rounds, and prints per round the ratio of ``all`` to the
+slowest single method of that round, min / median / max. Target <= 1.5.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ import sys
 import time
 import tracemalloc
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -39,6 +44,7 @@ from calib_core import (
     EstimationConfig,
     SimulationSpec,
     estimate,
+    estimate_all,
     iso_to_unix,
     schedule_for,
     simulate,
@@ -66,6 +72,7 @@ def main() -> None:
     ap.add_argument("--per-mode", action="store_true", help="one bias per mode (mixed schedule)")
     ap.add_argument("--model", action="store_true", help="the full sensor model (see above)")
     ap.add_argument("--poly-degree", default=None, help="0-3 or auto (--model: auto)")
+    ap.add_argument("--all-rounds", type=int, default=3, help="rounds of the 'all' comparison")
     args = ap.parse_args()
     model = _MODEL_SPEC if args.model else {}
     degree: object = args.poly_degree or ("auto" if args.model else 0)
@@ -134,6 +141,34 @@ def main() -> None:
                 f"{(res.regressors or {}).get('temperature', {}).get('coefficients')}; "
                 f"dt {None if ts is None else round(ts['value'], 3)}"
             )
+    methods = [m for m in args.methods.split(",") if m]
+    if args.all_rounds > 0:
+        _compare_all(tm, sim.tle, cfg, methods, args.all_rounds)
+
+
+def _compare_all(tm: Any, tle: Any, cfg: EstimationConfig, methods: list[str], k: int) -> None:
+    """``estimate_all`` against the slowest single method, timed side by side per round."""
+    ratios = []
+    for i in range(k):
+        single = {}
+        for method in methods:
+            gc.collect()
+            t1 = time.perf_counter()
+            estimate(dataclasses.replace(tm), [tle], cfg, method=method)
+            single[method] = time.perf_counter() - t1
+        gc.collect()
+        t1 = time.perf_counter()
+        estimate_all(dataclasses.replace(tm), [tle], cfg)
+        all_s = time.perf_counter() - t1
+        slowest = max(single, key=lambda m: single[m])
+        ratios.append(all_s / single[slowest])
+        each = ", ".join(f"{m} {s:.3f} s" for m, s in single.items())
+        print(f"round {i + 1}: all {all_s:.3f} s; {each}; all / {slowest} {ratios[-1]:.2f}")
+    ratios.sort()
+    print(
+        f"RATIO all / slowest single method: min {ratios[0]:.2f} median "
+        f"{ratios[len(ratios) // 2]:.2f} max {ratios[-1]:.2f} (target <= 1.5)"
+    )
 
 
 if __name__ == "__main__":

@@ -180,8 +180,8 @@ def estimate_all(
     indices: GeomagneticIndices | None = None,
     oems: Sequence[Oem] = (),
 ) -> Comparison:
-    """Run every applicable method on the same data (one shared geometry context; the
-    ephemeris as in :func:`estimate`)."""
+    """Run every applicable method on the same data with one geometry: the ephemeris, attitude,
+    Sun and IGRF-14 field computed for the first method are reused by the others."""
     say = progress or (lambda _msg: None)
     say(f"preparing geometry for {len(tm)} samples")
     base = Context(tm, tles, config, indices, oems=oems)
@@ -201,4 +201,5 @@ def estimate_all(
             results[m].ephemeris_sources = ctx.ephemeris_sources
         except EstimationInputError as exc:
             skipped[m] = str(exc)
+        base.adopt_geometry(ctx)  # the next method starts from the geometry computed so far
     return Comparison(results=results, skipped=skipped)
