@@ -1,4 +1,4 @@
-"""The ``magbias`` command line (interfaces.md, "Command line").
+"""The ``magbias`` command line (docs/http.md, "Command line").
 
 Each sub-command imports its implementation lazily so that ``magbias estimate`` and
 ``magbias simulate`` start fast and need no database.

@@ -71,7 +71,7 @@ class InvalidEphemerisError(InvalidInputError):
 
 
 class PassInvalidError(ServiceError):
-    """A pass that breaks a rule of telemetry.md; ``errors`` lists ``{row, line, column,
+    """A pass that breaks a rule of docs/telemetry.md; ``errors`` lists ``{row, line, column,
     message}``."""
 
     status = 422

@@ -1,4 +1,4 @@
-"""The event types of webhooks and ``GET /events`` (interfaces.md, contract v2)."""
+"""The event types of webhooks and ``GET /events`` (docs/http.md, contract v2)."""
 
 from __future__ import annotations
 

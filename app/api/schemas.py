@@ -73,7 +73,7 @@ class SpacecraftCreate(BaseModel):
         None, description="CCSDS OMM as CelesTrak GP JSON: one object or a list"
     )
     config: dict[str, Any] | None = Field(
-        None, description="spacecraft configuration (interfaces.md); defaults filled"
+        None, description="spacecraft configuration (docs/http.md); defaults filled"
     )
 
 
@@ -436,7 +436,7 @@ class AxisSource(BaseModel):
 
 
 class CurrentBias(BaseModel):
-    """The latest accepted estimate's result fields (interfaces.md "Result fields", and any
+    """The latest accepted estimate's result fields (docs/http.md "Result fields", and any
     further field the estimator stores), with ``bias_nT``, ``sigma_nT`` and ``valid_axes``
     composed per axis and ``axis_sources`` naming the estimate of each axis."""
 

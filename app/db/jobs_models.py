@@ -99,7 +99,7 @@ class Job(Base):
 
 
 class Estimate(Base):
-    """One stored bias estimate (magnetometer frame, nT; interfaces.md "Result fields")."""
+    """One stored bias estimate (magnetometer frame, nT; docs/http.md "Result fields")."""
 
     __tablename__ = "estimates"
     __table_args__ = (

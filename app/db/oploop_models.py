@@ -73,7 +73,7 @@ class AuditEntry(Base):
 
 
 class Event(Base):
-    """One event (interfaces.md, "Event types"); ``id`` orders the stream."""
+    """One event (docs/http.md, "Event types"); ``id`` orders the stream."""
 
     __tablename__ = "events"
     __table_args__ = (Index("ix_events_spacecraft_id_id", "spacecraft_id", "id"),)

@@ -356,7 +356,7 @@ def get_job(session: Session, job_id: int) -> Job:
     return job
 
 
-#: the API's four states (interfaces.md) for each internal state
+#: the API's four states (docs/http.md) for each internal state
 API_STATUS = {
     "queued": "queued",
     "running": "running",

@@ -1,7 +1,7 @@
 """Bias estimates: submitting estimation jobs, storing their results (acceptance and the bias
 change alert), the current bias and the history.
 
-Conventions (interfaces.md, "Result fields"): vectors in the magnetometer frame, nT; ``epoch``
+Conventions (docs/http.md, "Result fields"): vectors in the magnetometer frame, nT; ``epoch``
 is the end of the data used and ``bias_nT`` is Delta(epoch). "Latest" always means the
 greatest (epoch, id).
 
@@ -13,7 +13,7 @@ greatest (epoch, id).
   bias differs from the previous accepted estimate of the same method (the latest with an
   epoch not after its own, from another job) by more than ``k`` combined sigmas,
   ``|b - b_prev| > k * sqrt(sigma**2 + sigma_prev**2)``. Estimates of different methods are
-  not compared with each other: their systematic errors differ (method.md §5), and one job of
+  not compared with each other: their systematic errors differ (docs/methods.md), and one job of
   method "all" stores one estimate per method at the same epoch.
 """
 

@@ -1,4 +1,4 @@
-"""Events (interfaces.md, "Event types"): one table is the source of the webhook deliveries
+"""Events (docs/http.md, "Event types"): one table is the source of the webhook deliveries
 and of the server-sent event stream, so both work across processes.
 
 ``emit`` adds the event and, in the same transaction, one ``webhook`` job per active webhook

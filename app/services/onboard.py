@@ -1,4 +1,4 @@
-"""The bias subtracted on board, per sample: the raw field is ``b + ob`` (telemetry.md).
+"""The bias subtracted on board, per sample: the raw field is ``b + ob`` (docs/telemetry.md).
 
 Where a pass carries ``ob_x, ob_y, ob_z`` those columns apply (source ``telemetry``);
 elsewhere the recorded uplinks do (source ``uplinks``): at time t, the bias of the uplinked

@@ -90,7 +90,7 @@ def prepare_pass(
     reserve: Callable[[int], None] | None = None,
     body_hash: str | None = None,
 ) -> PreparedPass:
-    """Parse and validate an upload body (telemetry.md) and encode it for storage.
+    """Parse and validate an upload body (docs/telemetry.md) and encode it for storage.
     ``body_hash``: the body's :func:`upload_hasher` digest, stored with the pass.
 
     Raises PassInvalidError (422, naming row/line/column), PayloadTooLargeError (413; also

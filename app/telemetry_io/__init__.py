@@ -1,4 +1,4 @@
-"""Telemetry pass parsing, validation and export (the pass format of telemetry.md).
+"""Telemetry pass parsing, validation and export (the pass format of docs/telemetry.md).
 
 Parsing: :func:`parse_pass` turns an uploaded body (CSV, columnar JSON, NPZ or Parquet) into a
 :class:`calib_core.telemetry.Telemetry`, or raises :class:`PassValidationError` naming the row,
@@ -120,7 +120,7 @@ def parse_pass(
     max_decoded_bytes: int = 512 << 20,
     reserve: Callable[[int], None] | None = None,
 ) -> Telemetry:
-    """Parse and validate one telemetry pass (telemetry.md; module docstring for the rules).
+    """Parse and validate one telemetry pass (docs/telemetry.md; module docstring for the rules).
 
     ``content_type``: ``text/csv`` / ``application/csv``, ``application/json`` (columnar),
     ``application/x-npz``, ``application/vnd.apache.parquet`` / ``application/x-parquet``;

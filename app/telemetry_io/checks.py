@@ -28,7 +28,7 @@ from calib_core import (
 from .errors import CellError, PassTooLarge, PassValidationError, show
 from .times import T_MAX_UNIX, T_MIN_UNIX
 
-#: housekeeping columns (telemetry.md): ``hk_<name>``, float, units in the name
+#: housekeeping columns (docs/telemetry.md): ``hk_<name>``, float, units in the name
 HK_NAME = re.compile(r"hk_[A-Za-z0-9_]+", re.ASCII)
 
 
@@ -69,7 +69,7 @@ class Options:
 
 
 def check_columns(names: Sequence[str], line: int | None) -> None:
-    """Duplicate, unknown, missing and partial-group columns (telemetry.md, "Columns")."""
+    """Duplicate, unknown, missing and partial-group columns (docs/telemetry.md, "Columns")."""
     seen: set[str] = set()
     dups = [n for n in names if n in seen or seen.add(n)]  # type: ignore[func-returns-value]
     if dups:

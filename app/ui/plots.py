@@ -3,7 +3,7 @@
 - :func:`bias_history_svg`: the bias history, one panel per magnetometer axis (x, y, z; nT),
   time in UTC. Per method: the ±1σ band and a line through the valid estimates, filled dots
   for valid axes, hollow dots for axes that are not valid (their number is information only,
-  never applied: interfaces.md, "Result fields"). The value range comes from the valid points;
+  never applied: docs/http.md, "Result fields"). The value range comes from the valid points;
   an invalid point outside it is drawn as a hollow triangle on the panel edge, pointing the way
   it lies.
 - :func:`mode_timeline_svg`: the passes and the attitude-mode segments (EP, SP, other labels)

@@ -1,4 +1,4 @@
-"""Bias approvals and the uplink (interfaces.md, contract v2): approve an estimate, render
+"""Bias approvals and the uplink (docs/http.md, contract v2): approve an estimate, render
 the uplink in nT and counts, record when it was sent and when it takes effect on board."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Corrected samples, streamed (interfaces.md: ``GET /spacecraft/{id}/corrected``)."""
+"""Corrected samples, streamed (docs/http.md: ``GET /spacecraft/{id}/corrected``)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""CCSDS OEM ephemerides of a spacecraft (interfaces.md, "HTTP (added)")."""
+"""CCSDS OEM ephemerides of a spacecraft (docs/http.md, "HTTP (added)")."""
 
 from __future__ import annotations
 

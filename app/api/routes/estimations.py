@@ -1,4 +1,4 @@
-"""Estimation jobs of a spacecraft (interfaces.md: ``POST /spacecraft/{id}/estimations``)."""
+"""Estimation jobs of a spacecraft (docs/http.md: ``POST /spacecraft/{id}/estimations``)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Background jobs (interfaces.md: ``GET /jobs/{job_id}``).
+"""Background jobs (docs/http.md: ``GET /jobs/{job_id}``).
 
 The API shows four states: ``queued`` (also a job waiting for a retry: ``error`` holds the
 failure of its last attempt and ``next_attempt_at`` when it runs again), ``running``,

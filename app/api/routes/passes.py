@@ -54,7 +54,7 @@ _BINARY = {"schema": {"type": "string", "format": "binary"}}
 _UPLOAD_BODY = {
     "requestBody": {
         "required": True,
-        "description": "One pass in the format of telemetry.md; the Content-Type decides.",
+        "description": "One pass in the format of docs/telemetry.md; the Content-Type decides.",
         "content": {
             "text/csv": {"schema": {"type": "string"}, "example": _CSV_EXAMPLE},
             "application/json": {"schema": {"type": "object"}, "example": _JSON_EXAMPLE},
@@ -161,8 +161,8 @@ def _sensor_range(session_factory: sessionmaker[Session], spacecraft_id: int) ->
     summary="Upload a pass",
     description=(
         "Body: CSV (`text/csv`), columnar JSON (`application/json`), NPZ (`application/x-npz`) "
-        "or Parquet (`application/vnd.apache.parquet`). Every rule of telemetry.md is checked; "
-        "a failure answers 422 problem+json naming row, line and column, and nothing is "
+        "or Parquet (`application/vnd.apache.parquet`). Every rule of docs/telemetry.md is "
+        "checked; a failure answers 422 problem+json naming row, line and column, and nothing is "
         "stored. Identical content (same content hash) answers 200 with the stored pass; a "
         "pass overlapping a stored pass with different content answers 409 naming it; a body "
         "over MAGBIAS_MAX_UPLOAD_BYTES answers 413. Each upload holds its worst-case parse "

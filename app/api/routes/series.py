@@ -1,4 +1,4 @@
-"""Decimated series (interfaces.md: ``GET /spacecraft/{id}/series``)."""
+"""Decimated series (docs/http.md: ``GET /spacecraft/{id}/series``)."""
 
 from __future__ import annotations
 

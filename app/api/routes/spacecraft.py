@@ -1,4 +1,4 @@
-"""Spacecraft registry and TLE history (interfaces.md, "HTTP API")."""
+"""Spacecraft registry and TLE history (docs/http.md, "HTTP API")."""
 
 from __future__ import annotations
 
