@@ -120,6 +120,11 @@ def _add_offline_commands(sub: Any) -> None:
     x.add_argument("--to", default=None, metavar="T", help="ISO 8601 or Unix seconds")
     x.add_argument("--format", required=True, choices=["csv", "json", "parquet", "cdf"])
     x.add_argument("--out", required=True, metavar="FILE")
+    x.add_argument(
+        "--bias",
+        action="store_true",
+        help="add per sample the total, on-board and residual bias (bias_*, ob_*, residual_*)",
+    )
 
 
 def _add_simulate_command(sub: Any) -> None:

@@ -37,7 +37,7 @@ def export_command(args: argparse.Namespace) -> int:
             )
             meta = meta_for(s, plan)
         if args.format in ("parquet", "cdf"):
-            n = write_product(args.format, out, factory, plan, meta)
+            n = write_product(args.format, out, factory, plan, meta, bias=args.bias)
         else:
             doc = {
                 "spacecraft_id": sc_id,
@@ -46,9 +46,9 @@ def export_command(args: argparse.Namespace) -> int:
                 **corr.applied_meta(plan),
             }
             parts = (
-                corr_fmt.iter_corrected_csv(factory, plan)
+                corr_fmt.iter_corrected_csv(factory, plan, args.bias)
                 if args.format == "csv"
-                else corr_fmt.iter_corrected_json(factory, plan, doc)
+                else corr_fmt.iter_corrected_json(factory, plan, doc, args.bias)
             )
             with out.open("wb") as f:
                 for block in parts:

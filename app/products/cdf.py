@@ -3,7 +3,10 @@ the MAVEN SDC and used by pyspedas; no NASA CDF C library to build here).
 
 Variables: ``Epoch`` (CDF_TIME_TT2000, support_data), ``B_raw`` and ``B_corrected`` (CDF_DOUBLE
 [3] nT, magnetometer frame, VAR_TYPE data, DEPEND_0 Epoch, LABL_PTR_1 to ``B_raw_labl`` /
-``B_corrected_labl``), the label variables (CDF_CHAR [3], metadata). The applied estimate ids,
+``B_corrected_labl``), the label variables (CDF_CHAR [3], metadata). With ``bias`` also
+``B_bias`` (the total bias applied), ``B_onboard`` (the bias already subtracted on board) and
+``B_residual`` (bias - onboard), the CSV's ``bias_*``, ``ob_*`` and ``residual_*``, each with
+the same attributes and its label variable. The applied estimate ids,
 methods and validity ranges are global attributes (``magbias_estimate_ids``,
 ``magbias_methods``, ``magbias_validity``) and attributes of ``B_corrected``
 (``magbias_applied_ids``, ``magbias_applied_methods``, ``magbias_applied_validity``).
@@ -25,7 +28,7 @@ import numpy as np
 from cdflib import cdfepoch, cdfwrite
 from numpy.typing import NDArray
 
-from .common import Chunk, ProductMeta, unix_to_ns
+from .common import BIAS_QUANTITIES, Chunk, ProductMeta, bias_vectors, unix_to_ns
 
 #: 2000-01-01T11:58:55.816 UTC, the TT2000 origin (J2000 TT) in Unix time
 _J2000_UNIX_S = 946_727_935
@@ -34,6 +37,8 @@ _J2000_UNIX_FRAC_NS = 816_000_000
 _DAT_J2000_S = 32
 FILLVAL_DOUBLE = -1.0e31
 FILLVAL_TT2000 = -9_223_372_036_854_775_808
+#: the CDF variables of ``BIAS_QUANTITIES`` (bias, ob, residual), in that order
+BIAS_VARIABLES = ("B_bias", "B_onboard", "B_residual")
 
 
 def _leap_table() -> tuple[NDArray[np.int64], NDArray[np.int64]]:
@@ -193,25 +198,25 @@ def _define_vector(cdf: cdfwrite.CDF, name: str, what: str, attrs: dict[str, Any
     )
 
 
-def _append_records(cdf: cdfwrite.CDF, chunks: Iterable[Chunk]) -> int:
+def _append_records(cdf: cdfwrite.CDF, chunks: Iterable[Chunk], bias: bool) -> int:
     """Append every chunk's records to the defined variables, block by block."""
-    nums = {n: cdf.zvars.index(n) for n in ("Epoch", "B_raw", "B_corrected")}
+    vectors = ("B_raw", "B_corrected", *(BIAS_VARIABLES if bias else ()))
+    nums = {n: cdf.zvars.index(n) for n in ("Epoch", *vectors)}
+    double = cdfwrite.CDF.CDF_DOUBLE
     total = 0
     with cdf.path.open("rb+") as f:
-        for t, raw, corr, _mode in chunks:
+        for chunk in chunks:
+            t, raw, corr = chunk[0], chunk[1], chunk[2]
             n = t.shape[0]
             if n == 0:
                 continue
             block = (total, total + n - 1)
-            columns = (
-                ("Epoch", cdfwrite.CDF.CDF_TIME_TT2000, unix_to_tt2000(t)),
-                ("B_raw", cdfwrite.CDF.CDF_DOUBLE, np.ascontiguousarray(raw, dtype=np.float64)),
-                (
-                    "B_corrected",
-                    cdfwrite.CDF.CDF_DOUBLE,
-                    np.ascontiguousarray(corr, dtype=np.float64),
-                ),
-            )
+            values = [raw, corr, *(bias_vectors(chunk) if bias else ())]
+            columns = [("Epoch", cdfwrite.CDF.CDF_TIME_TT2000, unix_to_tt2000(t))]
+            columns += [
+                (name, double, np.ascontiguousarray(v, dtype=np.float64))
+                for name, v in zip(vectors, values, strict=True)
+            ]
             for name, dtype, data in columns:
                 f.seek(0, 2)
                 cdf._write_var_data_sparse(f, True, nums[name], dtype, 1, True, (*block, data))
@@ -219,8 +224,9 @@ def _append_records(cdf: cdfwrite.CDF, chunks: Iterable[Chunk]) -> int:
     return total
 
 
-def write_cdf(path: Path, chunks: Iterable[Chunk], meta: ProductMeta) -> int:
-    """Write the product to ``path``; returns the number of samples."""
+def write_cdf(path: Path, chunks: Iterable[Chunk], meta: ProductMeta, *, bias: bool = False) -> int:
+    """Write the product to ``path``; returns the number of samples. ``bias``: also the
+    per-sample bias variables (module docstring)."""
     path.unlink(missing_ok=True)
     corrected_attrs = _vector_attrs(meta, "B_corrected", "magnetic field, bias-corrected")
     corrected_attrs["magbias_applied_ids"] = " ".join(map(str, meta.estimate_ids)) or "none"
@@ -235,4 +241,7 @@ def write_cdf(path: Path, chunks: Iterable[Chunk], meta: ProductMeta) -> int:
         raw_what = "magnetic field as measured"
         _define_vector(cdf, "B_raw", raw_what, _vector_attrs(meta, "B_raw", raw_what))
         _define_vector(cdf, "B_corrected", "magnetic field, bias-corrected", corrected_attrs)
-        return _append_records(cdf, chunks)
+        if bias:
+            for name, (_, what) in zip(BIAS_VARIABLES, BIAS_QUANTITIES, strict=True):
+                _define_vector(cdf, name, what, _vector_attrs(meta, name, what))
+        return _append_records(cdf, chunks, bias)

@@ -14,13 +14,27 @@ import numpy as np
 from numpy.typing import NDArray
 from sqlalchemy.orm import Session, sessionmaker
 
-from app.services.corrected import CorrectionPlan, iter_chunks
+from app.services.corrected import CorrectionPlan, iter_onboard_chunks
 from calib_core import unix_to_iso
 
 #: samples per chunk read from the store and written to a product (bounded memory)
 PRODUCT_CHUNK_SAMPLES = 65_536
 
-Chunk = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.str_]]
+#: (time, raw = b + ob, corrected, mode, on-board bias ob) of one block of samples
+Chunk = tuple[
+    NDArray[np.float64],
+    NDArray[np.float64],
+    NDArray[np.float64],
+    NDArray[np.str_],
+    NDArray[np.float64],
+]
+#: with ``bias``: (name prefix, description) of the per-sample bias vectors, as the CSV's
+#: ``bias_*``, ``ob_*`` and ``residual_*`` columns (docs/formats.md)
+BIAS_QUANTITIES: tuple[tuple[str, str], ...] = (
+    ("bias", "total bias applied (raw - corrected)"),
+    ("ob", "bias already subtracted on board"),
+    ("residual", "residual bias still to remove (bias - ob)"),
+)
 
 
 @dataclass
@@ -87,7 +101,15 @@ def product_meta(
 
 
 def product_chunks(factory: sessionmaker[Session], plan: CorrectionPlan) -> Iterator[Chunk]:
-    return iter_chunks(factory, plan, PRODUCT_CHUNK_SAMPLES)
+    return iter_onboard_chunks(factory, plan, PRODUCT_CHUNK_SAMPLES)
+
+
+def bias_vectors(chunk: Chunk) -> tuple[NDArray[np.float64], ...]:
+    """(total, on-board, residual) bias (N, 3) of a chunk, in the order of
+    ``BIAS_QUANTITIES``: the same arithmetic as the CSV's ``bias=true`` columns."""
+    _t, raw, corr, _mode, ob = chunk
+    total = raw - corr
+    return total, np.asarray(ob, dtype=np.float64), total - ob
 
 
 def unix_to_ns(t_unix: NDArray[np.float64]) -> NDArray[np.int64]:

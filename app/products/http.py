@@ -39,12 +39,22 @@ def write_product(
     factory: sessionmaker[Session],
     plan: CorrectionPlan,
     meta: ProductMeta,
+    *,
+    bias: bool = False,
 ) -> int:
+    """Write the product; ``bias``: with the per-sample total, on-board and residual bias."""
     writer = write_parquet if fmt == "parquet" else write_cdf
-    return writer(path, product_chunks(factory, plan), meta)
+    return writer(path, product_chunks(factory, plan), meta, bias=bias)
 
 
 def stream_product(
-    fmt: ProductFormat, factory: sessionmaker[Session], plan: CorrectionPlan, meta: ProductMeta
+    fmt: ProductFormat,
+    factory: sessionmaker[Session],
+    plan: CorrectionPlan,
+    meta: ProductMeta,
+    *,
+    bias: bool = False,
 ) -> Iterator[bytes]:
-    return spooled_file(lambda p: write_product(fmt, p, factory, plan, meta), suffix=SUFFIXES[fmt])
+    return spooled_file(
+        lambda p: write_product(fmt, p, factory, plan, meta, bias=bias), suffix=SUFFIXES[fmt]
+    )

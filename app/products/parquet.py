@@ -2,9 +2,11 @@
 
 Columns: ``time`` (timestamp[ns, UTC]), ``mode`` (dictionary-encoded string), ``bx_raw``,
 ``by_raw``, ``bz_raw`` and ``bx``, ``by``, ``bz`` (corrected), float64 nT in the magnetometer
-frame. The schema metadata key ``magbias`` holds the product description (JSON: spacecraft,
-span, the applied estimates with method and validity, uncorrected intervals); each field has
-``unit`` and ``description`` metadata.
+frame; with ``bias`` also ``bias_x..z`` (the total bias applied), ``ob_x..z`` (the bias
+already subtracted on board) and ``residual_x..z`` (bias - ob), as the CSV's. The schema
+metadata key ``magbias`` holds the product description (JSON: spacecraft, span, the applied
+estimates with method and validity, uncorrected intervals, ``bias``); each field has ``unit``
+and ``description`` metadata.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from .common import Chunk, ProductMeta, unix_to_ns
+from .common import BIAS_QUANTITIES, Chunk, ProductMeta, bias_vectors, unix_to_ns
 
 #: rows per row group (about 7 MB of columns); memory stays below two of them
 ROW_GROUP_ROWS = 131_072
@@ -27,7 +29,7 @@ ROW_GROUP_ROWS = 131_072
 _AXES = ("x", "y", "z")
 
 
-def _schema(meta: ProductMeta) -> pa.Schema:
+def _schema(meta: ProductMeta, bias: bool = False) -> pa.Schema:
     def vec(name: str, what: str) -> pa.Field:
         return pa.field(
             name,
@@ -45,27 +47,35 @@ def _schema(meta: ProductMeta) -> pa.Schema:
         *(vec(f"b{a}_raw", f"raw field, {a} axis") for a in _AXES),
         *(vec(f"b{a}", f"corrected field (raw - bias), {a} axis") for a in _AXES),
     ]
-    doc: dict[str, Any] = {"format": "magbias-corrected/1", **asdict(meta)}
+    if bias:
+        fields += [
+            vec(f"{p}_{a}", f"{what}, {a} axis") for p, what in BIAS_QUANTITIES for a in _AXES
+        ]
+    doc: dict[str, Any] = {"format": "magbias-corrected/1", **asdict(meta), "bias": bias}
     return pa.schema(fields, metadata={"magbias": json.dumps(doc)})
 
 
-def _table(schema: pa.Schema, parts: list[Chunk]) -> pa.Table:
+def _table(schema: pa.Schema, parts: list[Chunk], bias: bool) -> pa.Table:
     t = np.concatenate([p[0] for p in parts])
-    raw = np.concatenate([p[1] for p in parts])
-    corr = np.concatenate([p[2] for p in parts])
     mode = np.concatenate([p[3] for p in parts]).astype(str)
+    vectors = [np.concatenate([p[1] for p in parts]), np.concatenate([p[2] for p in parts])]
+    if bias:
+        per_part = [bias_vectors(p) for p in parts]
+        vectors += [np.concatenate([v[q] for v in per_part]) for q in range(len(BIAS_QUANTITIES))]
     cols: list[pa.Array] = [
         pa.array(unix_to_ns(t), type=pa.int64()).cast(pa.timestamp("ns", tz="UTC")),
         pa.array(mode, type=pa.string()).dictionary_encode(),
-        *(pa.array(raw[:, k]) for k in range(3)),
-        *(pa.array(corr[:, k]) for k in range(3)),
+        *(pa.array(np.ascontiguousarray(v[:, k])) for v in vectors for k in range(3)),
     ]
     return pa.Table.from_arrays(cols, schema=schema)
 
 
-def write_parquet(path: Path, chunks: Iterable[Chunk], meta: ProductMeta) -> int:
-    """Write the product to ``path`` (zstd-compressed); returns the number of samples."""
-    schema = _schema(meta)
+def write_parquet(
+    path: Path, chunks: Iterable[Chunk], meta: ProductMeta, *, bias: bool = False
+) -> int:
+    """Write the product to ``path`` (zstd-compressed); returns the number of samples.
+    ``bias``: also the per-sample bias columns (module docstring)."""
+    schema = _schema(meta, bias)
     total = 0
     with pq.ParquetWriter(path, schema, compression="zstd") as writer:
         buf: list[Chunk] = []
@@ -74,10 +84,10 @@ def write_parquet(path: Path, chunks: Iterable[Chunk], meta: ProductMeta) -> int
             buf.append(chunk)
             rows += chunk[0].shape[0]
             if rows >= ROW_GROUP_ROWS:
-                writer.write_table(_table(schema, buf), row_group_size=rows)
+                writer.write_table(_table(schema, buf, bias), row_group_size=rows)
                 total += rows
                 buf, rows = [], 0
         if rows or total == 0:
-            writer.write_table(_table(schema, buf) if buf else schema.empty_table())
+            writer.write_table(_table(schema, buf, bias) if buf else schema.empty_table())
             total += rows
     return total

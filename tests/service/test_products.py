@@ -150,13 +150,18 @@ def _peaks(app: FastAPI, sc: int, tmp_path: Path) -> dict[str, int]:
         plan = corr.plan_correction(s, sc, None, None)
         meta = meta_for(s, plan)
     out = {}
-    for name, writer in (("parquet", write_parquet), ("cdf", write_cdf)):
+    writers = {"parquet": write_parquet, "cdf": write_cdf}
+    for name, bias in ((f, b) for f in writers for b in (False, True)):
+        key = f"{name}{'+bias' if bias else ''}"
         tracemalloc.start()
         try:
-            n = writer(
-                tmp_path / f"{sc}.{name}", product_chunks(app.state.sessionmaker, plan), meta
+            n = writers[name](
+                tmp_path / f"{sc}{'_bias' if bias else ''}.{name}",
+                product_chunks(app.state.sessionmaker, plan),
+                meta,
+                bias=bias,
             )
-            _, out[name] = tracemalloc.get_traced_memory()
+            _, out[key] = tracemalloc.get_traced_memory()
         finally:
             tracemalloc.stop()
         assert n > 0
@@ -166,7 +171,8 @@ def _peaks(app: FastAPI, sc: int, tmp_path: Path) -> dict[str, int]:
 def test_product_memory_does_not_grow_with_the_span(
     client: TestClient, app: FastAPI, admin: dict[str, str], tmp_path: Path
 ) -> None:
-    """Peak traced memory writing 2 vs 8 passes of 200,000 samples."""
+    """Peak traced memory writing 2 vs 8 passes of 200,000 samples, without and with the
+    per-sample bias columns."""
     few, many = _sc(client, admin), _sc(client, admin)
     n, step = 200_000, 0.1
     for sc, count in ((few, 2), (many, 8)):
@@ -177,13 +183,15 @@ def test_product_memory_does_not_grow_with_the_span(
         with write_session(app.state.sessionmaker) as s:
             store(s, sc, make_result(valid_from=T0_UNIX, valid_to=T0_UNIX + 3600))
     p_few, p_many = _peaks(app, few, tmp_path), _peaks(app, many, tmp_path)
-    for fmt in ("parquet", "cdf"):
+    for fmt in p_few:
         # 4x the span: memory held per span would be >= 3x; the read-ahead thread's timing
         # moves the peak by up to ~1.4x (one or two decoded passes at once)
         assert p_many[fmt] < 1.6 * p_few[fmt], (fmt, p_few, p_many)
-        # less than the span's seven float64 columns: the span is never held whole
-        assert p_many[fmt] < 8 * n * 7 * 8, (fmt, p_many)
+        # less than the span's columns (7 float64, 16 with the bias): never held whole
+        assert p_many[fmt] < 8 * n * (16 if "bias" in fmt else 7) * 8, (fmt, p_many)
     assert len(cdflib.CDF(str(tmp_path / f"{many}.cdf")).varget("Epoch")) == 8 * n
+    with_bias = cdflib.CDF(str(tmp_path / f"{many}_bias.cdf"))
+    assert with_bias.varget("B_residual", startrec=0, endrec=9).shape == (10, 3)
 
 
 @pytest.mark.parametrize("fmt", ["csv", "json", "parquet", "cdf"])

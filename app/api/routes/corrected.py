@@ -51,9 +51,10 @@ _CSV_EXAMPLE = (
         "(docs/formats.md). "
         "The raw field is b + ob, ob the bias already subtracted on board (the passes' "
         "`ob_*` columns, else the recorded uplinks): `X-Magbias-Onboard-Source` is "
-        "`telemetry`, `uplinks`, `mixed` or `none`; with `bias=true` the CSV and JSON add "
+        "`telemetry`, `uplinks`, `mixed` or `none`; with `bias=true` every format adds "
         "per sample the total bias applied `bias_x..z`, the on-board bias `ob_x..z` and the "
-        "residual still to remove `residual_x..z` = bias - ob. "
+        "residual still to remove `residual_x..z` = bias - ob (Parquet: columns of those "
+        "names; CDF: the vectors `B_bias`, `B_onboard`, `B_residual`). "
         "Role: viewer."
     ),
     response_class=StreamingResponse,
@@ -101,7 +102,7 @@ def corrected_samples(
         Literal["csv", "json", "parquet", "cdf"], Query(description="csv, json, parquet or cdf")
     ] = "csv",
     bias: Annotated[
-        bool, Query(description="add the total, on-board and residual bias (csv, json)")
+        bool, Query(description="add the total, on-board and residual bias per sample")
     ] = False,
 ) -> StreamingResponse:
     plan = svc.plan_correction(
@@ -119,7 +120,7 @@ def corrected_samples(
         name = f"{meta.spacecraft_name}_corrected{products.SUFFIXES[fmt]}"
         headers["Content-Disposition"] = f'attachment; filename="{name}"'
         return StreamingResponse(
-            products.stream_product(fmt, factory, plan, meta),
+            products.stream_product(fmt, factory, plan, meta, bias=bias),
             media_type=products.MEDIA_TYPES[fmt],
             headers=headers,
         )
