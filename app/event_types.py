@@ -12,6 +12,8 @@ EVENT_TYPES: tuple[str, ...] = (
     "spacecraft.stale",
     "approval.created",
     "uplink.recorded",
+    "job.started",
+    "job.succeeded",
 )
 
 

@@ -63,6 +63,14 @@ class ClaimedJob:
     lease_expires_at: dt.datetime
     #: the previous error (a lease expiry of a dead worker, or the failure being retried)
     previous_error: str | None
+    created_at: dt.datetime | None = None
+    #: when this attempt was claimed
+    started_at: dt.datetime | None = None
+
+
+#: called in the claiming or completing transaction, before its commit (the job's events)
+ClaimHook = Callable[[Session, ClaimedJob], None]
+DoneHook = Callable[[Session, ClaimedJob, dict[str, Any], dt.datetime], None]
 
 
 def _now(now: dt.datetime | None) -> dt.datetime:
@@ -156,11 +164,14 @@ def claim(
     lease_s: float,
     kinds: tuple[str, ...] | None = None,
     now: dt.datetime | None = None,
+    on_claim: ClaimHook | None = None,
 ) -> ClaimedJob | None:
     """Lease the next due job to ``worker_id`` (one statement; see the module docstring).
 
     Due: queued with ``scheduled_at <= now``, or running with an expired lease. Oldest
     ``scheduled_at`` first. The attempt counter is incremented. None when nothing is due.
+    ``on_claim(session, job)`` runs in the claiming transaction (what it adds is committed
+    with the claim, or rolled back with it).
     """
     t = _now(now)
     lease = t + dt.timedelta(seconds=lease_s)
@@ -199,22 +210,29 @@ def claim(
                 Job.attempts,
                 Job.max_attempts,
                 Job.error,
+                Job.created_at,
             )
         ).one_or_none()
+        if row is None:
+            s.commit()
+            return None
+        job = ClaimedJob(
+            id=int(row.id),
+            kind=str(row.kind),
+            spacecraft_id=None if row.spacecraft_id is None else int(row.spacecraft_id),
+            params=dict(row.params or {}),
+            attempt=int(row.attempts),
+            max_attempts=int(row.max_attempts),
+            worker_id=worker_id,
+            lease_expires_at=lease,
+            previous_error=row.error,
+            created_at=row.created_at,
+            started_at=t,
+        )
+        if on_claim is not None:
+            on_claim(s, job)
         s.commit()
-    if row is None:
-        return None
-    return ClaimedJob(
-        id=int(row.id),
-        kind=str(row.kind),
-        spacecraft_id=None if row.spacecraft_id is None else int(row.spacecraft_id),
-        params=dict(row.params or {}),
-        attempt=int(row.attempts),
-        max_attempts=int(row.max_attempts),
-        worker_id=worker_id,
-        lease_expires_at=lease,
-        previous_error=row.error,
-    )
+    return job
 
 
 def _owned(job: ClaimedJob) -> Any:
@@ -256,12 +274,14 @@ def complete(
     store: Callable[[Session], dict[str, Any]],
     *,
     now: dt.datetime | None = None,
+    on_done: DoneHook | None = None,
 ) -> bool:
     """Finish a job successfully, atomically with its side effects.
 
     In one writer transaction: lock the job row if this worker still owns it, call
     ``store(session)`` (it adds the job's results, e.g. estimates, and returns the job's
-    ``result``), mark the job succeeded. False (and nothing stored) when the lease was lost.
+    ``result``), mark the job succeeded and call ``on_done(session, job, result, now)``.
+    False (and nothing stored) when the lease was lost.
     """
     t = _now(now)
     with write_session(factory) as s:
@@ -283,6 +303,8 @@ def complete(
                 progress="done",
             )
         )
+        if on_done is not None:
+            on_done(s, job, result, t)
         s.commit()
     return True
 

@@ -56,6 +56,13 @@ _transient_db_retry = tenacity.retry(
 )
 
 
+def _started(session: Session, job: queue.ClaimedJob) -> None:
+    """``job.started`` with the claim, unless no attempt is left (the job is declared dead at
+    once, without running)."""
+    if job.attempt <= job.max_attempts:
+        events.job_started(session, job)
+
+
 def new_worker_id() -> str:
     return f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
 
@@ -153,7 +160,9 @@ class Worker:
         """Claim one due job and run it to its end. False when nothing was due."""
         if self._stop.is_set():
             return False
-        job = queue.claim(self.factory, self.worker_id, lease_s=self.settings.job_lease_s)
+        job = queue.claim(
+            self.factory, self.worker_id, lease_s=self.settings.job_lease_s, on_claim=_started
+        )
         if job is None:
             return False
         self.jobs_run += 1
@@ -227,7 +236,9 @@ class Worker:
             return
         store: StoreFn = box["store"]
         try:
-            ok = _transient_db_retry(queue.complete)(self.factory, job, store)
+            ok = _transient_db_retry(queue.complete)(
+                self.factory, job, store, on_done=events.job_succeeded
+            )
         except Exception as exc:
             self._record_failure(job, exc, traceback.format_exc(), elapsed)
             return
@@ -290,14 +301,7 @@ class Worker:
         if decision is None:
             return
         try:
-            events.job_ended_badly(
-                self.factory,
-                job_id=job.id,
-                kind=job.kind,
-                spacecraft_id=job.spacecraft_id,
-                state=decision,
-                error=error,
-            )
+            events.job_ended_badly(self.factory, job=job, state=decision, error=error)
         except Exception as exc:  # the job's outcome is recorded; the event is best effort
             _log.warning("job event not recorded: %s", exc, extra=self._extra(job))
 

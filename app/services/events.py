@@ -22,6 +22,7 @@ from sqlalchemy.orm import Session
 from app.db.jobs_models import Estimate
 from app.db.models import Spacecraft
 from app.db.oploop_models import Event
+from app.db.queue import ClaimedJob
 from app.db.types import utcnow
 from app.event_types import EVENT_TYPES
 from calib_core import unix_to_iso
@@ -104,22 +105,76 @@ def estimates_stored(session: Session, spacecraft_id: int, rows: Collection[Esti
             )
 
 
+#: job kinds without lifecycle events: a webhook delivery reporting its own start would be
+#: delivered by another webhook job, and so on
+QUIET_KINDS = frozenset({"webhook"})
+#: the members of a job's ``result`` repeated in ``job.succeeded``
+_RESULT_SUMMARY = ("estimate_id", "estimate_ids", "alert", "onboard_source")
+
+
+def _iso(t: dt.datetime | None) -> str | None:
+    return None if t is None else unix_to_iso(t.timestamp())
+
+
+def _job_data(
+    session: Session,
+    job: ClaimedJob,
+    state: str,
+    *,
+    finished_at: dt.datetime | None = None,
+) -> dict[str, Any]:
+    """The payload common to the ``job.*`` events (docs/operator-loop.md, "Events")."""
+    sc = session.get(Spacecraft, job.spacecraft_id) if job.spacecraft_id is not None else None
+    data: dict[str, Any] = {
+        "job_id": job.id,
+        "kind": job.kind,
+        "spacecraft_name": sc.name if sc is not None else None,
+        "state": state,
+        "attempt": job.attempt,
+        "max_attempts": job.max_attempts,
+        "method": job.params.get("method"),
+        "trigger": job.params.get("trigger"),
+        "created": _iso(job.created_at),
+        "started": _iso(job.started_at),
+        "finished": _iso(finished_at),
+        "duration_s": None,
+    }
+    if finished_at is not None and job.started_at is not None:
+        data["duration_s"] = round((finished_at - job.started_at).total_seconds(), 3)
+    return data
+
+
+def job_started(session: Session, job: ClaimedJob) -> None:
+    """``job.started``, in the transaction that claims the job (:func:`app.db.queue.claim`)."""
+    if job.kind in QUIET_KINDS:
+        return
+    data = _job_data(session, job, "running")
+    emit(session, "job.started", data, spacecraft_id=job.spacecraft_id)
+
+
+def job_succeeded(
+    session: Session, job: ClaimedJob, result: dict[str, Any], finished_at: dt.datetime
+) -> None:
+    """``job.succeeded``, in the transaction that completes the job (with what it stored)."""
+    if job.kind in QUIET_KINDS:
+        return
+    data = _job_data(session, job, "succeeded", finished_at=finished_at)
+    data["result"] = {k: result[k] for k in _RESULT_SUMMARY if k in (result or {})}
+    emit(session, "job.succeeded", data, spacecraft_id=job.spacecraft_id)
+
+
 def job_ended_badly(
-    factory: Any, *, job_id: int, kind: str, spacecraft_id: int | None, state: str, error: str
+    factory: Any, *, job: ClaimedJob, state: str, error: str, finished_at: dt.datetime | None = None
 ) -> None:
     """``job.failed`` / ``job.dead`` in a transaction of its own. Not for webhook deliveries:
     a receiver that is down would otherwise be sent the news of its own failures."""
     from app.db.session import write_session
 
-    if kind == "webhook" or state not in ("failed", "dead"):
+    if job.kind in QUIET_KINDS or state not in ("failed", "dead"):
         return
     with write_session(factory) as s:
-        emit(
-            s,
-            f"job.{state}",
-            {"job_id": job_id, "kind": kind, "error": error[:2000]},
-            spacecraft_id=spacecraft_id,
-        )
+        data = _job_data(s, job, state, finished_at=finished_at or utcnow())
+        emit(s, f"job.{state}", {**data, "error": error[:2000]}, spacecraft_id=job.spacecraft_id)
         s.commit()
 
 

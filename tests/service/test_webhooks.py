@@ -226,10 +226,13 @@ def test_job_and_estimate_events(
         "estimate.accepted",
         "estimate.accepted",
         "bias.jump",
+        "job.started",
         "job.failed",
     ]
     assert evs[2].data["alert"]["axes"] == ["x"]
-    assert evs[3].data["job_id"] == job["job_id"] and "no samples" in evs[3].data["error"]
+    assert evs[3].data["job_id"] == job["job_id"] and evs[3].data["state"] == "running"
+    assert evs[4].data["job_id"] == job["job_id"] and "no samples" in evs[4].data["error"]
+    assert evs[4].data["state"] == "failed" and evs[4].data["attempt"] == 1
     assert all(e.spacecraft_id == sc for e in evs)
 
 
