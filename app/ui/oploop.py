@@ -6,7 +6,8 @@ and the live event feed.
   ``note``): operator role
 - ``GET /ui/spacecraft/{id}/jobs``: the job table alone (the page's live update fetches it)
 - ``GET /ui/audit?action=&key_id=&spacecraft_id=&from=&to=&page=``: admin role
-- ``GET /ui/events``: ``GET /api/v1/events`` for the signed-in cookie (same filtering)
+- ``GET /ui/events``: ``GET /api/v1/events`` for the signed-in cookie (same filtering; a
+  ``Last-Event-ID`` beyond ``after`` wins, so a reconnecting page resumes where it stopped)
 """
 
 from __future__ import annotations
@@ -205,8 +206,10 @@ async def ui_events(
     except ValueError as exc:
         return error_page(request, 422, "Invalid input", str(exc), user)
     last = request.headers.get("last-event-id", "")
-    if after is None and last.isdigit():
-        after = int(last)
+    if last.isdigit():
+        # a reconnecting EventSource: resume after the last event it saw, which is never
+        # before the page's ``after``
+        after = max(after or 0, int(last))
     factory = request.app.state.sessionmaker
 
     def start() -> int:

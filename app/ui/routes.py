@@ -25,6 +25,7 @@ from app.db.types import utcnow
 from app.errors import ServiceError, UnauthorizedError
 from app.ids import Id, id_query
 from app.services import estimates as est_svc
+from app.services import events as ev_svc
 from app.services import scopes
 
 from . import approvals_view, views
@@ -250,6 +251,8 @@ def spacecraft_view(
         return error_page(request, 422, "Invalid input", f"unknown method {method!r}", user)
     try:
         with request.app.state.sessionmaker() as s:
+            # the live job list resumes the event stream here: nothing between is missed
+            events_after = ev_svc.last_id(s)
             data = views.spacecraft_page(s, spacecraft_id, days=days, method=method)
             op = approvals_view.operator_view(s, spacecraft_id)
     except ServiceError as exc:
@@ -263,6 +266,7 @@ def spacecraft_view(
             "window_choices": views.WINDOW_DAYS,
             "methods": METHODS,
             "queued_job": job,
+            "events_after": events_after,
             "now_unix": utcnow().timestamp(),
         },
         user=user,
