@@ -71,6 +71,8 @@ class ClaimedJob:
 #: called in the claiming or completing transaction, before its commit (the job's events)
 ClaimHook = Callable[[Session, ClaimedJob], None]
 DoneHook = Callable[[Session, ClaimedJob, dict[str, Any], dt.datetime], None]
+#: (session, job, decision ``failed`` | ``dead``, error, now)
+FailHook = Callable[[Session, ClaimedJob, str, str, dt.datetime], None]
 
 
 def _now(now: dt.datetime | None) -> dt.datetime:
@@ -317,9 +319,12 @@ def fail(
     retryable: bool,
     strategy: RetryStrategy,
     now: dt.datetime | None = None,
+    on_final: FailHook | None = None,
 ) -> Decision | None:
     """Record a failed attempt: back to ``queued`` after the backoff delay, or ``failed``
-    (not retryable) or ``dead`` (no attempt left). None when the lease was lost."""
+    (not retryable) or ``dead`` (no attempt left). None when the lease was lost.
+    ``on_final(session, job, decision, error, now)`` runs in the same transaction when the
+    job ends failed or dead."""
     t = _now(now)
     decision = strategy.decide(job.attempt, retryable=retryable, max_attempts=job.max_attempts)
     text = clip_error(error)
@@ -336,6 +341,8 @@ def fail(
     with write_session(factory) as s:
         stmt = update(Job).where(_owned(job)).values(**values).returning(Job.id)
         n = s.execute(stmt).first() is not None
+        if n and decision != "retry" and on_final is not None:
+            on_final(s, job, decision, text, t)
         s.commit()
     return decision if n else None
 

@@ -188,14 +188,27 @@ class Worker:
         if job.attempt > job.max_attempts:
             # its worker died during the last attempt allowed
             note = f"{job.previous_error or 'lease expired'}; no attempt left"
-            decision = queue.fail(self.factory, job, note, retryable=True, strategy=self.strategy)
+            queue.fail(
+                self.factory,
+                job,
+                note,
+                retryable=True,
+                strategy=self.strategy,
+                on_final=events.job_ended_badly,
+            )
             _log.error("job dead: %s", note, extra=self._extra(job))
-            self._report(job, decision, note)
             return
         task = self.tasks.get(job.kind)
         if task is None:
             err = f"unknown job kind {job.kind!r}; this worker runs {sorted(self.tasks)}"
-            queue.fail(self.factory, job, err, retryable=False, strategy=self.strategy)
+            queue.fail(
+                self.factory,
+                job,
+                err,
+                retryable=False,
+                strategy=self.strategy,
+                on_final=events.job_ended_badly,
+            )
             _log.error("job failed: %s", err, extra=self._extra(job))
             return
         _log.info("job started", extra=self._extra(job))
@@ -280,7 +293,12 @@ class Worker:
         message = str(exc) or type(exc).__name__
         error = message if not retryable else f"{type(exc).__name__}: {message}"
         decision = _transient_db_retry(queue.fail)(
-            self.factory, job, error, retryable=retryable, strategy=self.strategy
+            self.factory,
+            job,
+            error,
+            retryable=retryable,
+            strategy=self.strategy,
+            on_final=events.job_ended_badly,
         )
         extra = self._extra(job, duration_s=round(elapsed, 3), decision=decision)
         if decision == "retry":
@@ -294,16 +312,6 @@ class Worker:
             _log.warning("job failure dropped: lease lost: %s", error, extra=extra)
         else:
             _log.error("job %s: %s", decision, error, extra={**extra, "trace": trace[-4000:]})
-            self._report(job, decision, error)
-
-    def _report(self, job: queue.ClaimedJob, decision: str | None, error: str) -> None:
-        """The ``job.failed`` / ``job.dead`` event (app.services.events)."""
-        if decision is None:
-            return
-        try:
-            events.job_ended_badly(self.factory, job=job, state=decision, error=error)
-        except Exception as exc:  # the job's outcome is recorded; the event is best effort
-            _log.warning("job event not recorded: %s", exc, extra=self._extra(job))
 
 
 def run_worker_process(once: bool = False, concurrency: int = 1) -> int:

@@ -164,18 +164,15 @@ def job_succeeded(
 
 
 def job_ended_badly(
-    factory: Any, *, job: ClaimedJob, state: str, error: str, finished_at: dt.datetime | None = None
+    session: Session, job: ClaimedJob, state: str, error: str, finished_at: dt.datetime
 ) -> None:
-    """``job.failed`` / ``job.dead`` in a transaction of its own. Not for webhook deliveries:
-    a receiver that is down would otherwise be sent the news of its own failures."""
-    from app.db.session import write_session
-
+    """``job.failed`` / ``job.dead``, in the transaction that records the job's end
+    (:func:`app.db.queue.fail`). Not for webhook deliveries: a receiver that is down would
+    otherwise be sent the news of its own failures."""
     if job.kind in QUIET_KINDS or state not in ("failed", "dead"):
         return
-    with write_session(factory) as s:
-        data = _job_data(s, job, state, finished_at=finished_at or utcnow())
-        emit(s, f"job.{state}", {**data, "error": error[:2000]}, spacecraft_id=job.spacecraft_id)
-        s.commit()
+    data = _job_data(session, job, state, finished_at=finished_at)
+    emit(session, f"job.{state}", {**data, "error": error[:2000]}, spacecraft_id=job.spacecraft_id)
 
 
 def _fetch(

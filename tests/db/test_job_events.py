@@ -96,6 +96,10 @@ def test_events_commit_and_roll_back_with_the_state_change(
     assert again is not None and again.attempt == 2
     assert not queue.complete(sessions, job, lambda s: {}, on_done=ev_svc.job_succeeded)
     assert _events(sessions, "job.succeeded") == []
+    lost = queue.fail(
+        sessions, job, "late", retryable=False, strategy=FAST, on_final=ev_svc.job_ended_badly
+    )
+    assert lost is None and _events(sessions, "job.failed") == []
     assert [e.data["attempt"] for e in _events(sessions, "job.started")] == [1, 2]
     done = T0 + dt.timedelta(seconds=40)
     ok = queue.complete(
