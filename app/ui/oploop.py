@@ -4,7 +4,8 @@ and the live event feed.
 - ``POST /ui/spacecraft/{id}/approvals`` (form: ``csrf``, ``estimate_id``): operator role
 - ``POST /ui/spacecraft/{id}/approvals/{approval_id}/uplink`` (form: ``csrf``, ``effective``,
   ``note``): operator role
-- ``GET /ui/spacecraft/{id}/jobs``: the job table alone (the page's live update fetches it)
+- ``GET /ui/spacecraft/{id}/jobs``: the job table alone (the page's live update fetches it
+  for a job not yet in it and after a reconnection; job events update the rows in place)
 - ``GET /ui/audit?action=&key_id=&spacecraft_id=&from=&to=&page=``: admin role
 - ``GET /ui/events``: ``GET /api/v1/events`` for the signed-in cookie (same filtering; a
   ``Last-Event-ID`` beyond ``after`` wins, so a reconnecting page resumes where it stopped)
