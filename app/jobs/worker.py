@@ -10,6 +10,10 @@ completion. On SIGTERM/SIGINT the worker stops claiming and gives the current jo
 the job (queued again, the attempt not counted) and exits. A worker that dies without
 releasing (SIGKILL, power loss) stops heartbeating: once its lease expires another worker
 claims the job again.
+
+The job events (``job.started`` with the claim, ``job.succeeded`` with the completion,
+``job.failed`` / ``job.dead`` with the end of a failed job; app.services.events) are written in
+the transaction of the state change they report, so they are committed or rolled back with it.
 """
 
 from __future__ import annotations

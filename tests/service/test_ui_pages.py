@@ -17,6 +17,7 @@ from app.db.jobs_models import Job
 from app.db.session import write_session
 from app.services.auth import list_keys, revoke_key
 from app.services.estimates import store_estimates
+from app.services.events import last_id as last_event_id
 from calib_core import EstimateResult
 from tests.helpers.factories import T0_UNIX, pass_csv, spacecraft_payload
 
@@ -267,6 +268,8 @@ def test_spacecraft_page_plots_and_jobs(
     assert elements(page, "script", src="/ui/static/live.js")
     (live,) = elements(page, "div", id="jobs-live")
     assert live["data-src"] == f"/ui/spacecraft/{sc_id}/jobs"
+    with write_session(app.state.sessionmaker) as s:  # the stream resumes from the page
+        assert int(live["data-events-after"]) == last_event_id(s) > 0
 
 
 def test_viewer_sees_no_button_and_cannot_start(
