@@ -2,12 +2,14 @@
 each in the transaction of the job's state change (none for a rolled-back completion or one
 fenced off by a lost lease), read from a real ``GET /events`` stream with httpx-sse while a
 worker runs a job that succeeds and one that fails; keys limited to a spacecraft see only its
-jobs' events; webhooks subscribe to the new types; webhook deliveries have no job events."""
+jobs' events; webhooks subscribe to the new types; webhook deliveries have no job events; the
+dashboard's stream starts after the page's ``after`` and resumes after ``Last-Event-ID``."""
 
 from __future__ import annotations
 
 import datetime as dt
 import json
+import re
 import threading
 from functools import cache
 from typing import Any
@@ -22,11 +24,13 @@ from app.db import queue
 from app.db.jobs_models import Job
 from app.db.models import Spacecraft
 from app.db.oploop_models import Event
+from app.db.session import write_session
 from app.jobs.worker import Worker
 from app.services import events as ev_svc
 from app.settings import Settings
 from app.telemetry_io import write_pass_csv
 from calib_core import Simulation, SimulationSpec, iso_to_unix, schedule_for, simulate
+from tests.helpers.estimates import make_result, store
 from tests.helpers.factories import spacecraft_payload
 from tests.helpers.servers import LiveServer
 from tests.service.test_webhooks import FAST, Receiver
@@ -251,3 +255,31 @@ def test_job_events_on_the_stream_and_scoped(
     types = ["job.started", "job.succeeded", "job.failed"]
     every = _read(server, server.headers(), 4, after=0, types=types)
     assert sorted(e.event for e in every) == sorted([*types, "job.started"])
+
+
+def test_dashboard_stream_resumes_from_the_page_then_last_event_id(
+    server: LiveServer, sessions: sessionmaker[Session]
+) -> None:
+    sc = _sc(server, f"JOBEV-UI-{server.base_url[-5:]}")
+    with write_session(sessions) as s:
+        for k in range(3):
+            store(s, sc, make_result(valid_from=2e9 + k, valid_to=2e9 + k + 60))
+    ids = [e.id for e in _events(sessions, "estimate.accepted")][-3:]
+    with httpx.Client(base_url=server.base_url, timeout=60) as c:
+        page = c.get("/ui/login", params={"next": "/ui/fleet"})
+        token = re.search(r'name="token" value="([^"]+)"', page.text)
+        assert token is not None
+        r = c.post(
+            "/ui/login",
+            data={"key": server.admin_key, "token": token.group(1), "next": "/ui/fleet"},
+        )
+        assert r.status_code == 303 and c.cookies  # signed in: the cookie is set
+
+        def first(after: int, last: str | None) -> int:
+            hdr = {"Last-Event-ID": last} if last else {}
+            with connect_sse(c, "GET", "/ui/events", params={"after": after}, headers=hdr) as src:
+                return int(next(src.iter_sse()).id)
+
+        assert first(ids[0], None) == ids[1]  # the page's ``after``
+        assert first(ids[0], str(ids[1])) == ids[2]  # a reconnection resumes after its last
+        assert first(ids[1], str(ids[0])) == ids[2]  # never before the page's ``after``
