@@ -10,6 +10,10 @@ completion. On SIGTERM/SIGINT the worker stops claiming and gives the current jo
 the job (queued again, the attempt not counted) and exits. A worker that dies without
 releasing (SIGKILL, power loss) stops heartbeating: once its lease expires another worker
 claims the job again.
+
+The job events (``job.started`` with the claim, ``job.succeeded`` with the completion,
+``job.failed`` / ``job.dead`` with the end of a failed job; app.services.events) are written in
+the transaction of the state change they report, so they are committed or rolled back with it.
 """
 
 from __future__ import annotations
@@ -54,6 +58,13 @@ _transient_db_retry = tenacity.retry(
         rs.outcome.exception() if rs.outcome else "",
     ),
 )
+
+
+def _started(session: Session, job: queue.ClaimedJob) -> None:
+    """``job.started`` with the claim, unless no attempt is left (the job is declared dead at
+    once, without running)."""
+    if job.attempt <= job.max_attempts:
+        events.job_started(session, job)
 
 
 def new_worker_id() -> str:
@@ -153,7 +164,9 @@ class Worker:
         """Claim one due job and run it to its end. False when nothing was due."""
         if self._stop.is_set():
             return False
-        job = queue.claim(self.factory, self.worker_id, lease_s=self.settings.job_lease_s)
+        job = queue.claim(
+            self.factory, self.worker_id, lease_s=self.settings.job_lease_s, on_claim=_started
+        )
         if job is None:
             return False
         self.jobs_run += 1
@@ -179,14 +192,27 @@ class Worker:
         if job.attempt > job.max_attempts:
             # its worker died during the last attempt allowed
             note = f"{job.previous_error or 'lease expired'}; no attempt left"
-            decision = queue.fail(self.factory, job, note, retryable=True, strategy=self.strategy)
+            queue.fail(
+                self.factory,
+                job,
+                note,
+                retryable=True,
+                strategy=self.strategy,
+                on_final=events.job_ended_badly,
+            )
             _log.error("job dead: %s", note, extra=self._extra(job))
-            self._report(job, decision, note)
             return
         task = self.tasks.get(job.kind)
         if task is None:
             err = f"unknown job kind {job.kind!r}; this worker runs {sorted(self.tasks)}"
-            queue.fail(self.factory, job, err, retryable=False, strategy=self.strategy)
+            queue.fail(
+                self.factory,
+                job,
+                err,
+                retryable=False,
+                strategy=self.strategy,
+                on_final=events.job_ended_badly,
+            )
             _log.error("job failed: %s", err, extra=self._extra(job))
             return
         _log.info("job started", extra=self._extra(job))
@@ -227,7 +253,9 @@ class Worker:
             return
         store: StoreFn = box["store"]
         try:
-            ok = _transient_db_retry(queue.complete)(self.factory, job, store)
+            ok = _transient_db_retry(queue.complete)(
+                self.factory, job, store, on_done=events.job_succeeded
+            )
         except Exception as exc:
             self._record_failure(job, exc, traceback.format_exc(), elapsed)
             return
@@ -269,7 +297,12 @@ class Worker:
         message = str(exc) or type(exc).__name__
         error = message if not retryable else f"{type(exc).__name__}: {message}"
         decision = _transient_db_retry(queue.fail)(
-            self.factory, job, error, retryable=retryable, strategy=self.strategy
+            self.factory,
+            job,
+            error,
+            retryable=retryable,
+            strategy=self.strategy,
+            on_final=events.job_ended_badly,
         )
         extra = self._extra(job, duration_s=round(elapsed, 3), decision=decision)
         if decision == "retry":
@@ -283,23 +316,6 @@ class Worker:
             _log.warning("job failure dropped: lease lost: %s", error, extra=extra)
         else:
             _log.error("job %s: %s", decision, error, extra={**extra, "trace": trace[-4000:]})
-            self._report(job, decision, error)
-
-    def _report(self, job: queue.ClaimedJob, decision: str | None, error: str) -> None:
-        """The ``job.failed`` / ``job.dead`` event (app.services.events)."""
-        if decision is None:
-            return
-        try:
-            events.job_ended_badly(
-                self.factory,
-                job_id=job.id,
-                kind=job.kind,
-                spacecraft_id=job.spacecraft_id,
-                state=decision,
-                error=error,
-            )
-        except Exception as exc:  # the job's outcome is recorded; the event is best effort
-            _log.warning("job event not recorded: %s", exc, extra=self._extra(job))
 
 
 def run_worker_process(once: bool = False, concurrency: int = 1) -> int:
