@@ -64,6 +64,9 @@ def _add_service_commands(sub: Any) -> None:
 
     sub.add_parser("migrate", help="apply database migrations to MAGBIAS_DATABASE_URL")
     sub.add_parser("rebuild-current", help="recompute the stored current bias of every spacecraft")
+    sub.add_parser(
+        "rebuild-summaries", help="compute the series summaries of passes stored without them"
+    )
 
     ak = sub.add_parser("apikey", help="manage API keys")
     aks = ak.add_subparsers(dest="apikey_command", required=True, metavar="ACTION")
@@ -199,6 +202,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         from app.services.current import rebuild_current_cli
 
         return rebuild_current_cli(say=say)
+    if cmd == "rebuild-summaries":
+        from app.services.summaries import rebuild_summaries_cli
+
+        return rebuild_summaries_cli(say=say)
     if cmd == "apikey":
         from app.services.auth import create_api_key_cli, revoke_api_key_cli
 

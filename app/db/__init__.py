@@ -17,6 +17,7 @@ from app.db.oploop_models import (
     Webhook,
     WebhookDelivery,
 )
+from app.db.summary_models import PassSummary
 from app.db.types import UtcDateTime, utcnow
 
 __all__ = [
@@ -35,6 +36,7 @@ __all__ = [
     "KeySpacecraft",
     "Pass",
     "PassData",
+    "PassSummary",
     "Spacecraft",
     "TleRecord",
     "UtcDateTime",

@@ -212,6 +212,10 @@ class CorrectionPlan:
         """:meth:`correct` of a whole pass slice whose raw field (b + ob) is ``raw_nT``."""
         return self.correct(tm.time_unix, raw_nT, tm.mode, regressor_columns(tm), pass_id)
 
+    def has_terms(self) -> bool:
+        """Some applied estimate corrects beyond the bias (regressors K, D)."""
+        return bool(self._terms_of(None))
+
     def _terms_of(self, pass_id: int | None) -> dict[int, AppliedTerms]:
         """The estimates' terms beyond the bias, as bias only where the pass lacks a column."""
         drop = self.bias_only.get(pass_id, set()) if pass_id is not None else set()

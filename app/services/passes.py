@@ -42,6 +42,8 @@ from app.storage.codec import content_hash, decode_telemetry, encode_telemetry
 from app.text_rules import mode_label_problem
 from calib_core import Telemetry, unix_to_iso
 
+from . import summaries
+
 
 @dataclass(frozen=True)
 class PreparedPass:
@@ -206,6 +208,7 @@ def store_pass(
     was already stored (the stored pass is returned). Raises PassOverlapError (409) when the
     pass overlaps (closed intervals) a stored pass of the spacecraft with different content."""
     tm = prepared.telemetry
+    tiles = summaries.compute(tm)
     try:
         with write_session(factory) as s:
             q = select(Spacecraft.id).where(Spacecraft.id == spacecraft_id)
@@ -248,6 +251,7 @@ def store_pass(
             s.add(p)
             s.flush()
             s.add(PassData(pass_id=p.id, blob=prepared.blob))
+            s.add_all(summaries.rows(p, tiles))
             s.commit()
             return p, True
     except IntegrityError:

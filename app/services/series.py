@@ -2,93 +2,38 @@
 per magnetometer axis, min, max, mean and rms of the raw field, the corrected field, or the
 residual corrected - IGRF-14 (magnetometer frame, nT).
 
-[from, to] is cut into ``buckets`` equal buckets (the last one closed). The decoded columns of
-each pass are reduced with ``np.add/minimum/maximum.reduceat`` over the runs of samples of
-each bucket (the times are increasing); no sample becomes a Python object. A bucket without
-samples is a gap: count 0 and null statistics. The residual needs the measured attitude
-(qw..qz) in every pass of the range and an ephemeris (x..vz columns or a TLE).
+[from, to] is cut into ``buckets`` equal buckets (the last one closed). A pass is answered from
+its stored summary tiles (app.services.summaries, the coarsest tile width not wider than a
+bucket) where they give exactly what its samples give (app.services.series_tiles); otherwise
+its decoded columns are reduced with ``np.add/minimum/maximum.reduceat`` over the runs of
+samples of each bucket (the times are increasing); no sample becomes a Python object. A bucket
+without samples is a gap: count 0 and null statistics. The residual needs the measured
+attitude (qw..qz) in every pass of the range and an ephemeris (x..vz columns or a TLE); it is
+always computed from the samples.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import replace
 from typing import Any, Literal
 
 import numpy as np
-from numpy.typing import NDArray
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.db.models import Pass
 from app.errors import InvalidInputError
-from calib_core import EstimationInputError, FloatArray, reference_field_mag_nT, unix_to_iso
+from calib_core import EstimationInputError, reference_field_mag_nT, unix_to_iso
 
 from . import corrected as corr_svc
 from . import ephemerides as eph_svc
 from . import spacecraft as sc_svc
+from . import summaries
+from .series_tiles import Accumulator, fill
 
 Quantity = Literal["raw", "corrected", "residual"]
 QUANTITIES = ("raw", "corrected", "residual")
 MAX_BUCKETS = 10_000
-
-
-@dataclass
-class Accumulator:
-    """Running per-bucket count, sum, sum of squares, min and max (N, 3)."""
-
-    edges: FloatArray  # (N + 1,)
-    count: NDArray[np.int64]
-    total: FloatArray
-    squares: FloatArray
-    low: FloatArray
-    high: FloatArray
-
-    @classmethod
-    def over(cls, start: float, end: float, n: int) -> Accumulator:
-        return cls(
-            np.linspace(start, end, n + 1),
-            np.zeros(n, dtype=np.int64),
-            np.zeros((n, 3)),
-            np.zeros((n, 3)),
-            np.full((n, 3), np.inf),
-            np.full((n, 3), -np.inf),
-        )
-
-    def add(self, t: FloatArray, v: FloatArray) -> None:
-        """Samples with increasing times ``t`` (inside [start, end]) and values (n, 3); rows
-        with a non-finite value are left out."""
-        keep = np.isfinite(v).all(axis=1)
-        if not keep.all():
-            t, v = t[keep], v[keep]
-        if t.shape[0] == 0:
-            return
-        n = self.count.shape[0]
-        k = np.clip(np.searchsorted(self.edges, t, side="right") - 1, 0, n - 1)
-        first = np.flatnonzero(np.concatenate([[True], k[1:] != k[:-1]]))
-        b = k[first]  # the buckets met, each once (increasing)
-        self.count[b] += np.diff(np.append(first, t.shape[0]))
-        self.total[b] += np.add.reduceat(v, first, axis=0)
-        self.squares[b] += np.add.reduceat(v * v, first, axis=0)
-        self.low[b] = np.minimum(self.low[b], np.minimum.reduceat(v, first, axis=0))
-        self.high[b] = np.maximum(self.high[b], np.maximum.reduceat(v, first, axis=0))
-
-    def rows(self) -> list[dict[str, Any]]:
-        """One dict per bucket; statistics null where count is 0."""
-        c = self.count
-        with np.errstate(invalid="ignore", divide="ignore"):
-            mean = self.total / c[:, None]
-            rms = np.sqrt(self.squares / c[:, None])
-        stats = {"min": self.low, "max": self.high, "mean": mean, "rms": rms}
-        lists = {k: np.where(c[:, None] > 0, v, np.nan).tolist() for k, v in stats.items()}
-        starts = [unix_to_iso(x) for x in self.edges[:-1]]
-        ends = [unix_to_iso(x) for x in self.edges[1:]]
-        out = []
-        for i, n in enumerate(c.tolist()):
-            row: dict[str, Any] = {"start": starts[i], "end": ends[i], "count": n}
-            for j, axis in enumerate("xyz"):
-                row[axis] = {k: (lists[k][i][j] if n else None) for k in stats}
-            out.append(row)
-        return out
 
 
 def _bad(field: str, message: str) -> InvalidInputError:
@@ -147,7 +92,12 @@ def series(
     from_unix: float | None,
     to_unix: float | None,
     buckets: int,
+    *,
+    use_summaries: bool = True,
 ) -> dict[str, Any]:
+    """The decimated series; ``use_summaries`` False computes every pass from its samples
+    (the stored summaries give the same result where they are used, app.services.series_tiles).
+    """
     if quantity not in QUANTITIES:
         raise _bad("quantity", f"one of {list(QUANTITIES)}")
     if not 1 <= buckets <= MAX_BUCKETS:
@@ -162,8 +112,13 @@ def series(
         _check_residual(session, plan)
         tles = sc_svc.tles(session, spacecraft_id)
         oems = eph_svc.oems_for(session, spacecraft_id, lo, hi)
-    session.close()
     acc = Accumulator.over(lo, hi, buckets)
+    level = summaries.level_for((hi - lo) / buckets) if use_summaries else None
+    if level is not None and quantity != "residual":
+        done = fill(acc, plan, quantity, summaries.load(session, spacecraft_id, level, lo, hi))
+        if done:
+            plan = replace(plan, passes=[p for p in plan.passes if p[0] not in done])
+    session.close()
     for pid, tm in corr_svc.iter_pass_slices(factory, plan):
         t = tm.time_unix
         raw = tm.b_nT + corr_svc.onboard_of(plan, tm)
