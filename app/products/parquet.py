@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
+from numpy.typing import NDArray
 
 from .common import Chunk, ProductMeta, unix_to_ns
 
@@ -49,14 +51,30 @@ def _schema(meta: ProductMeta) -> pa.Schema:
     return pa.schema(fields, metadata={"magbias": json.dumps(doc)})
 
 
+def _modes(mode: NDArray[np.str_]) -> pa.DictionaryArray:
+    """Mode labels as a dictionary array built from their runs (labels come in long runs):
+    no per-sample Python string, one sorted dictionary per row group."""
+    n = mode.shape[0]
+    starts = np.flatnonzero(np.concatenate([[n > 0], mode[1:] != mode[:-1]]))
+    run_labels = [str(x) for x in mode[starts].tolist()]
+    labels = sorted(set(run_labels))
+    code_of = {label: i for i, label in enumerate(labels)}
+    codes = np.repeat(
+        np.array([code_of[x] for x in run_labels], dtype=np.int32),
+        np.diff(np.append(starts, n)),
+    )
+    return pa.DictionaryArray.from_arrays(pa.array(codes), pa.array(labels, type=pa.string()))
+
+
 def _table(schema: pa.Schema, parts: list[Chunk]) -> pa.Table:
+    """One row group from chunks: Arrow arrays straight from the numpy columns."""
     t = np.concatenate([p[0] for p in parts])
     raw = np.concatenate([p[1] for p in parts])
     corr = np.concatenate([p[2] for p in parts])
-    mode = np.concatenate([p[3] for p in parts]).astype(str)
+    mode = np.concatenate([p[3] for p in parts])
     cols: list[pa.Array] = [
-        pa.array(unix_to_ns(t), type=pa.int64()).cast(pa.timestamp("ns", tz="UTC")),
-        pa.array(mode, type=pa.string()).dictionary_encode(),
+        pa.array(unix_to_ns(t), type=pa.timestamp("ns", tz="UTC")),
+        _modes(mode),
         *(pa.array(raw[:, k]) for k in range(3)),
         *(pa.array(corr[:, k]) for k in range(3)),
     ]
@@ -64,20 +82,38 @@ def _table(schema: pa.Schema, parts: list[Chunk]) -> pa.Table:
 
 
 def write_parquet(path: Path, chunks: Iterable[Chunk], meta: ProductMeta) -> int:
-    """Write the product to ``path`` (zstd-compressed); returns the number of samples."""
+    """Write the product to ``path`` (zstd-compressed); returns the number of samples.
+
+    Each row group is encoded and compressed in a helper thread (pyarrow releases the GIL)
+    while the next one is read and corrected: at most two row groups are in memory."""
     schema = _schema(meta)
     total = 0
-    with pq.ParquetWriter(path, schema, compression="zstd") as writer:
+    # dictionary encoding for the mode only: tried on the float columns it costs half the
+    # time and, after its fallback to plain pages, doubles the file
+    with (
+        pq.ParquetWriter(path, schema, compression="zstd", use_dictionary=["mode"]) as writer,
+        ThreadPoolExecutor(max_workers=1, thread_name_prefix="parquet-write") as pool,
+    ):
+        pending: Future[None] | None = None
+
+        def flush(table: pa.Table) -> None:
+            nonlocal pending
+            if pending is not None:
+                pending.result()
+            pending = pool.submit(writer.write_table, table, row_group_size=table.num_rows or None)
+
         buf: list[Chunk] = []
         rows = 0
         for chunk in chunks:
             buf.append(chunk)
             rows += chunk[0].shape[0]
             if rows >= ROW_GROUP_ROWS:
-                writer.write_table(_table(schema, buf), row_group_size=rows)
+                flush(_table(schema, buf))
                 total += rows
                 buf, rows = [], 0
         if rows or total == 0:
-            writer.write_table(_table(schema, buf) if buf else schema.empty_table())
+            flush(_table(schema, buf) if buf else schema.empty_table())
             total += rows
+        if pending is not None:
+            pending.result()
     return total
