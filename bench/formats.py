@@ -7,12 +7,14 @@ as P passes in a fresh SQLite database with one accepted estimate.
 
 - exports: each product written R times from the store (decode, correct, write): min/median/max
   samples/s and the peak traced Python memory (tracemalloc) of one run, for the day and for
-  half of it (the peak must not grow with the span);
+  half of it (the peak must not grow with the span); beside each run, reading and correcting
+  the same samples without writing (the reference the rate is compared with);
 - hapi: ``/hapi/data`` of the day's ``mag_corrected`` in binary and csv through the ASGI app
   (the whole response read): min/median/max samples/s and MB/s;
 - series: D daily passes of S samples at 10 Hz (a ground contact each day; default a year of
   10-minute contacts, 2.19 million samples) and ``GET /series?buckets=1000`` over the year,
-  raw and corrected, R times each: min/median/max ms per request (target <= 200 ms).
+  raw and corrected, R times each: min/median/max ms per request (target <= 200 ms), each
+  beside a ``/healthz`` request (ratio series / healthz).
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from app.db.migrate import upgrade_head
 from app.db.models import Spacecraft
 from app.db.session import make_engine, make_sessionmaker, write_session
 from app.main import create_app
+from app.products.common import product_chunks
 from app.products.http import meta_for, write_product
 from app.services import corrected as corr
 from app.services import passes as pass_svc
@@ -45,6 +48,10 @@ from tests.helpers.estimates import make_result, store
 
 def _stats(values: list[float]) -> str:
     return f"min {min(values):,.0f} median {statistics.median(values):,.0f} max {max(values):,.0f}"
+
+
+def _stats_f(values: list[float]) -> str:
+    return f"min {min(values):.2f} median {statistics.median(values):.2f} max {max(values):.2f}"
 
 
 def _spacecraft(factory: sessionmaker[Session], name: str) -> int:
@@ -68,7 +75,7 @@ def _exports(
             with factory() as s:
                 plan = corr.plan_correction(s, sc_id, None, to)
                 meta = meta_for(s, plan)
-            rates = []
+            rates, ref = [], []
             peak = 0
             n = 0
             out = Path(tmp) / f"out.{fmt}"
@@ -83,12 +90,19 @@ def _exports(
                     tracemalloc.stop()
                 else:
                     rates.append(n / dt)
+                    t0 = time.perf_counter()
+                    m = sum(c[0].shape[0] for c in product_chunks(factory, plan))
+                    ref.append(m / (time.perf_counter() - t0))
             size = out.stat().st_size
             if not rates:
                 rates = [float("nan")]
+            if not ref:
+                ref = [float("nan")]
             print(
                 f"{fmt:8s} {label:9s} {n:>9,d} samples  samples/s {_stats(rates)}  "
-                f"peak {peak / 2**20:.1f} MiB  file {size / 2**20:.1f} MiB"
+                f"peak {peak / 2**20:.1f} MiB  file {size / 2**20:.1f} MiB  "
+                f"(read + correct alone beside it: samples/s {_stats(ref)}, "
+                f"writing at {statistics.median(rates) / statistics.median(ref):.2f} of it)"
             )
 
 
@@ -124,8 +138,12 @@ def _series(
         store(s, sc_id, make_result(valid_from=T0, valid_to=T0 + days * 86400.0))
     end = T0 + days * 86400.0
     for quantity in ("raw", "corrected"):
-        ms = []
+        ms, ref, ratio = [], [], []
         for _ in range(repeat):
+            t0 = time.perf_counter()
+            h = client.get("/healthz")
+            ref.append((time.perf_counter() - t0) * 1000.0)
+            assert h.status_code == 200, h.text
             t0 = time.perf_counter()
             r = client.get(
                 f"/api/v1/spacecraft/{sc_id}/series",
@@ -133,11 +151,13 @@ def _series(
                 headers={"Authorization": f"Bearer {key}"},
             )
             ms.append((time.perf_counter() - t0) * 1000.0)
+            ratio.append(ms[-1] / ref[-1])
             assert r.status_code == 200, r.text
         filled = sum(b["count"] > 0 for b in r.json()["buckets"])
         print(
             f"series {quantity:9s} {days} daily passes x {per:,d} = {days * per:,d} samples, "
-            f"1000 buckets ({filled} with data)  ms/request {_stats(ms)}"
+            f"1000 buckets ({filled} with data)  ms/request {_stats(ms)}  "
+            f"(/healthz beside it: ms {_stats_f(ref)}, ratio {_stats(ratio)})"
         )
 
 

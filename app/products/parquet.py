@@ -27,6 +27,17 @@ from .common import Chunk, ProductMeta, unix_to_ns
 ROW_GROUP_ROWS = 131_072
 
 _AXES = ("x", "y", "z")
+_FLOATS = [f"b{a}{s}" for s in ("_raw", "") for a in _AXES]
+
+#: Parquet encodings: a dictionary for the mode only (tried on the float columns it costs half
+#: the writing time and, after its fallback to plain pages, doubles the file); the times as
+#: deltas (DELTA_BINARY_PACKED: a regular cadence packs to a few bits); the floats with
+#: BYTE_STREAM_SPLIT, whose byte planes zstd compresses twice as fast as interleaved doubles
+ENCODINGS: dict[str, Any] = {
+    "use_dictionary": ["mode"],
+    "column_encoding": {"time": "DELTA_BINARY_PACKED"}
+    | dict.fromkeys(_FLOATS, "BYTE_STREAM_SPLIT"),
+}
 
 
 def _schema(meta: ProductMeta) -> pa.Schema:
@@ -88,10 +99,8 @@ def write_parquet(path: Path, chunks: Iterable[Chunk], meta: ProductMeta) -> int
     while the next one is read and corrected: at most two row groups are in memory."""
     schema = _schema(meta)
     total = 0
-    # dictionary encoding for the mode only: tried on the float columns it costs half the
-    # time and, after its fallback to plain pages, doubles the file
     with (
-        pq.ParquetWriter(path, schema, compression="zstd", use_dictionary=["mode"]) as writer,
+        pq.ParquetWriter(path, schema, compression="zstd", **ENCODINGS) as writer,
         ThreadPoolExecutor(max_workers=1, thread_name_prefix="parquet-write") as pool,
     ):
         pending: Future[None] | None = None

@@ -1,6 +1,7 @@
 """The Parquet writer alone, on synthetic chunks: mode labels in runs crossing chunk and row
 group boundaries read back as written, one dictionary per row group; the float columns are
-not dictionary-encoded; times and values round-trip."""
+byte-stream-split (not dictionary-encoded), the times delta-encoded; times and values
+round-trip."""
 
 from __future__ import annotations
 
@@ -53,6 +54,8 @@ def test_rows_round_trip_across_row_groups(tmp_path: Path, monkeypatch: pytest.M
     )
     for c in names:
         assert not any("DICTIONARY" in e for e in by_name[c].encodings), by_name[c].encodings
+        assert "BYTE_STREAM_SPLIT" in by_name[c].encodings
+    assert "DELTA_BINARY_PACKED" in by_name["time"].encodings
 
 
 def test_an_empty_product_has_the_schema(tmp_path: Path) -> None:
