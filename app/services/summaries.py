@@ -116,22 +116,33 @@ def _in_time_order(tiles: Tiles) -> Tiles:
     return tiles if bool(np.all(order == np.arange(order.shape[0]))) else tiles[order]
 
 
+#: samples reduced at a time (bounds the temporary memory of :func:`compute` to a few MB)
+CHUNK_SAMPLES = 131_072
+
+
 def compute(tm: Telemetry) -> list[PassTiles]:
     """The tiles of a pass at every width of :data:`LEVELS_S` (empty tiles when no sample
-    has a finite field)."""
+    has a finite field). The samples are reduced in chunks; a tile split between two chunks
+    is merged again."""
     with_ob = tm.onboard_bias_nT is not None
-    raw = tm.b_nT + tm.onboard_bias_nT if tm.onboard_bias_nT is not None else tm.b_nT
     labels, run_codes, lengths = mode_runs(tm.mode)
-    code = np.repeat(run_codes, lengths)
-    t = tm.time_unix
-    keep = np.isfinite(raw).all(axis=1)
-    if not keep.all():
-        t, raw, code = t[keep], raw[keep], code[keep]
-    if t.shape[0] == 0:
+    code = np.repeat(run_codes.astype(np.int32), lengths)
+    n_modes = len(labels)
+    parts = []
+    for a in range(0, len(tm), CHUNK_SAMPLES):
+        z = min(a + CHUNK_SAMPLES, len(tm))
+        t, raw, c = tm.time_unix[a:z], tm.b_nT[a:z], code[a:z].astype(np.int64)
+        if tm.onboard_bias_nT is not None:
+            raw = raw + tm.onboard_bias_nT[a:z]
+        keep = np.isfinite(raw).all(axis=1)
+        if not keep.all():
+            t, raw, c = t[keep], raw[keep], c[keep]
+        if t.shape[0]:
+            parts.append(_from_samples(t, raw, c, n_modes, LEVELS_S[0]))
+    if not parts:
         empty = np.zeros(0, dtype=TILE_DTYPE)
         return [PassTiles(w, empty, labels, with_ob) for w in LEVELS_S]
-    n_modes = len(labels)
-    tiles = _from_samples(t, raw, code, n_modes, LEVELS_S[0])
+    tiles = parts[0] if len(parts) == 1 else _merge(np.concatenate(parts), n_modes, LEVELS_S[0])
     out = [PassTiles(LEVELS_S[0], tiles, labels, with_ob)]
     for w in LEVELS_S[1:]:
         tiles = _merge(tiles, n_modes, w)

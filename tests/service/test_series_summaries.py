@@ -120,7 +120,10 @@ def _equal(got: list[dict[str, Any]], ref: list[dict[str, Any]]) -> None:
             assert g[axis]["rms"] == pytest.approx(r[axis]["rms"], abs=MEAN_TOL_NT, rel=0)
 
 
-def test_tiles_match_a_grouping_of_the_samples() -> None:
+@pytest.mark.parametrize("chunk", [summaries.CHUNK_SAMPLES, 997])
+def test_tiles_match_a_grouping_of_the_samples(monkeypatch: pytest.MonkeyPatch, chunk: int) -> None:
+    """Also with chunks of 997 samples: tiles split between chunks are merged again."""
+    monkeypatch.setattr(summaries, "CHUNK_SAMPLES", chunk)
     tm = _pass(3, T0_UNIX + 30.25, 9000, 0.5, gap=slice(2000, 2600))
     tm.b_nT[17] = np.nan  # left out, as /series leaves it out
     levels = summaries.compute(tm)

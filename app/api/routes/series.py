@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Query, Response
+from pydantic import TypeAdapter
 
 from app.api.deps import SessionDep, SessionFactoryDep, Viewer
 from app.api.params import parse_time
@@ -12,6 +13,10 @@ from app.api.problems import problem_responses
 from app.services import series as svc
 
 router = APIRouter(prefix="/spacecraft/{spacecraft_id}/series", tags=["corrected"])
+
+#: the body serialised in one step (pydantic-core) instead of encoded then dumped: a thousand
+#: buckets of nested statistics take a few ms instead of tens
+_BODY = TypeAdapter(dict[str, Any])
 
 _EXAMPLE = {
     "spacecraft_id": 1,
@@ -70,8 +75,8 @@ def get_series(
     from_: Annotated[str | None, Query(alias="from", description="ISO 8601 or Unix s")] = None,
     to: Annotated[str | None, Query(description="ISO 8601 or Unix seconds")] = None,
     buckets: Annotated[int, Query(ge=1, le=svc.MAX_BUCKETS, description="bucket count")] = 1000,
-) -> dict[str, Any]:
-    return svc.series(
+) -> Response:
+    body = svc.series(
         session,
         factory,
         spacecraft_id,
@@ -80,3 +85,4 @@ def get_series(
         parse_time(to, "to"),
         buckets,
     )
+    return Response(_BODY.dump_json(body), media_type="application/json")
