@@ -80,17 +80,19 @@ def _from_samples(
     """Tiles of ``width`` seconds from samples with increasing times."""
     key = np.floor(t / width).astype(np.int64) * max(n_modes, 1) + code
     order, starts = _groups(key)
-    if order is not None:
+    if order is not None:  # a stable sort: the times stay increasing within each group
         t, v, code = t[order], v[order], code[order]
+    ends = np.append(starts[1:], t.shape[0])
+    vt = np.ascontiguousarray(v.T)  # (3, n): reduceat along contiguous rows is ~6x faster
     out = np.zeros(starts.shape[0], dtype=TILE_DTYPE)
-    out["t_first"] = np.minimum.reduceat(t, starts)
-    out["t_last"] = np.maximum.reduceat(t, starts)
-    out["count"] = np.diff(np.append(starts, t.shape[0]))
+    out["t_first"] = t[starts]
+    out["t_last"] = t[ends - 1]
+    out["count"] = ends - starts
     out["mode"] = code[starts]
-    out["min"] = np.minimum.reduceat(v, starts, axis=0)
-    out["max"] = np.maximum.reduceat(v, starts, axis=0)
-    out["sum"] = np.add.reduceat(v, starts, axis=0)
-    out["sumsq"] = np.add.reduceat(v * v, starts, axis=0)
+    out["min"] = np.minimum.reduceat(vt, starts, axis=1).T
+    out["max"] = np.maximum.reduceat(vt, starts, axis=1).T
+    out["sum"] = np.add.reduceat(vt, starts, axis=1).T
+    out["sumsq"] = np.add.reduceat(vt * vt, starts, axis=1).T
     return _in_time_order(out)
 
 
@@ -134,8 +136,8 @@ def compute(tm: Telemetry) -> list[PassTiles]:
         t, raw, c = tm.time_unix[a:z], tm.b_nT[a:z], code[a:z].astype(np.int64)
         if tm.onboard_bias_nT is not None:
             raw = raw + tm.onboard_bias_nT[a:z]
-        keep = np.isfinite(raw).all(axis=1)
-        if not keep.all():
+        if not np.isfinite(raw).all():
+            keep = np.isfinite(raw).all(axis=1)
             t, raw, c = t[keep], raw[keep], c[keep]
         if t.shape[0]:
             parts.append(_from_samples(t, raw, c, n_modes, LEVELS_S[0]))
