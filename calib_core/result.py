@@ -163,12 +163,13 @@ class EstimateResult:
         return delta
 
     def _common_delta(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        valid = np.asarray(self.valid_axes, dtype=bool)
         if self.poly is not None:
             d = self.poly.evaluate(t)
-        else:
-            d = np.broadcast_to(self.bias_nT, (*t.shape, 3)).copy()
-        valid = np.asarray(self.valid_axes, dtype=bool)
-        return np.where(valid & np.isfinite(d), d, 0.0)
+            return np.where(valid & np.isfinite(d), d, 0.0)
+        # a constant: the row once, then filled (no per-sample isfinite and where)
+        row = np.where(valid & np.isfinite(self.bias_nT), self.bias_nT, 0.0)
+        return np.broadcast_to(row, (*t.shape, 3)).copy()
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict with every result field of docs/methods.md (plus a few extras)."""

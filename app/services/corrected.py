@@ -193,9 +193,10 @@ class CorrectionPlan:
     ) -> FloatArray:
         """The corrected field of one chunk (N,), (N, 3), (N,); ``columns`` (the regressor
         columns of the chunk) and ``pass_id`` are needed when some applied estimate has K."""
-        out = np.array(b_nT, dtype=np.float64, copy=True)
         groups = [None] if not self.mode_dependent else [str(m) for m in np.unique(mode)]
         terms = self._terms_of(pass_id)
+        # one group: its result is the output (no copy of the input to write it into)
+        out = None if groups == [None] else np.array(b_nT, dtype=np.float64, copy=True)
         for g in groups:
             sel = slice(None) if g is None else (mode == g)
             tg = t[sel]
@@ -205,7 +206,10 @@ class CorrectionPlan:
             if terms:
                 cols = {k: c[sel] for k, c in (columns or {}).items()}
                 v = terms_svc.apply_terms(v, picks, terms, cols)
+            if out is None:
+                return np.asarray(v, dtype=np.float64)
             out[sel] = v
+        assert out is not None
         return out
 
     def correct_pass(self, pass_id: int, tm: Telemetry, raw_nT: FloatArray) -> FloatArray:
