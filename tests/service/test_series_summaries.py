@@ -335,3 +335,39 @@ def test_rebuild_summaries_command(
     with factory() as s:
         n = s.execute(select(func.count()).select_from(PassSummary)).scalar_one()
     assert n == 2 * len(summaries.LEVELS_S)
+
+
+def test_a_recorded_uplink_shifts_the_tiles_or_sends_its_pass_to_the_samples(
+    client: TestClient,
+    factory: sessionmaker[Session],
+    operator: dict[str, str],
+    reads: list[int],
+) -> None:
+    """Passes without ob_* columns: the raw field adds the uplinked bias from its effective
+    time. The pass it cuts is read; the later ones come from their tiles, shifted."""
+    sc_id = _spacecraft(factory)
+    tms = _days(factory, sc_id, days=3)
+    with write_session(factory) as s:
+        est = store(s, sc_id, make_result(bias=(900.0, -700.0, 500.0)))[0]
+    ap = client.post(
+        f"/api/v1/spacecraft/{sc_id}/bias/approvals",
+        json={"estimate_id": est.id},
+        headers=operator,
+    )
+    assert ap.status_code in (200, 201), ap.text
+    effective = float(tms[1].time_unix[300])
+    up = client.post(
+        f"/api/v1/spacecraft/{sc_id}/bias/approvals/{ap.json()['id']}/uplink",
+        json={"effective": effective},
+        headers=operator,
+    )
+    assert up.status_code == 200, up.text
+    with factory() as s:
+        second = s.execute(select(Pass.id).order_by(Pass.start_unix)).scalars().all()[1]
+    lo, hi = T0_UNIX, T0_UNIX + 3 * DAY_S
+    reads.clear()
+    fast = _series(factory, sc_id, "raw", lo, hi, 72)
+    assert reads == [second]
+    _equal(fast, _series(factory, sc_id, "raw", lo, hi, 72, use=False))
+    last = [b for b in fast if b["count"]][-1]
+    assert last["x"]["min"] == float(tms[2].b_nT[:, 0].min() + ap.json()["bias_nT"][0])
