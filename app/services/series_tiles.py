@@ -169,12 +169,12 @@ def fill(
     quantity: str,
     stored: dict[int, PassTiles],
 ) -> set[int]:
-    """Add to ``acc`` the tiles of the passes
-    of the plan that their summaries answer exactly; returns the ids of those passes."""
-    pids = [pid for pid, _, _ in plan.passes if pid in stored]
-    if not pids or (quantity == "corrected" and plan.has_terms()):
+    """Add to ``acc`` the tiles of the plan's passes that their summaries answer exactly;
+    returns the ids of those passes (the others are left to their samples)."""
+    if quantity not in ("raw", "corrected") or (quantity == "corrected" and plan.has_terms()):
         return set()
-    if quantity not in ("raw", "corrected"):
+    pids = [pid for pid, _, _ in plan.passes if pid in stored]
+    if not pids:
         return set()
     per = [stored[p] for p in pids]
     # bytes, not the structured arrays: concatenating those promotes their fields each time
