@@ -57,6 +57,7 @@ from collections.abc import Callable
 
 from calib_core import Telemetry
 
+from .allocation import configure as configure_allocation
 from .checks import Options
 from .csv import parse_csv
 from .errors import PassTooLarge, PassValidationError, UnsupportedContentType
@@ -144,4 +145,5 @@ def parse_pass(
     opts = Options(
         sensor_range_nT, quaternion_tolerance, max_samples, max_decoded_bytes, on_decoded
     )
-    return _READERS[kind](bytes(body), opts)
+    configure_allocation()
+    return _READERS[kind](body, opts)

@@ -25,6 +25,7 @@ from calib_core import (
     unix_to_iso,
 )
 
+from .allocation import release
 from .errors import CellError, PassTooLarge, PassValidationError, show
 from .times import T_MAX_UNIX, T_MIN_UNIX
 
@@ -135,27 +136,76 @@ class Mode:
 
     def __init__(self, labels: Sequence[str], codes: NDArray[np.integer[Any]]):
         self.labels = list(labels)
-        self.codes = np.asarray(codes, dtype=np.int64)
+        # the narrowest dtype that holds every code (a byte a row for up to 256 labels)
+        self.codes = np.asarray(codes, dtype=np.uint8 if len(self.labels) <= 256 else np.int32)
 
     @staticmethod
     def from_arrow(arr: pa.Array | pa.ChunkedArray) -> Mode:
         chunks = arr.chunks if isinstance(arr, pa.ChunkedArray) else [arr]
         labels: dict[str, int] = {}
-        parts: list[NDArray[np.int64]] = []
+        parts: list[NDArray[np.int32]] = []
         for ch in chunks:
             if not pa.types.is_dictionary(ch.type):
                 ch = pc.dictionary_encode(ch)
             local = [labels.setdefault(str(v), len(labels)) for v in ch.dictionary.to_pylist()]
-            remap = np.asarray(local, dtype=np.int64)
-            idx = np.asarray(ch.indices.to_numpy(zero_copy_only=False), dtype=np.int64)
-            parts.append(remap[idx] if remap.size else idx)
-        codes = np.concatenate(parts) if parts else np.empty(0, np.int64)
-        return Mode(list(labels), codes)
+            remap = np.asarray(local, dtype=np.int32)
+            idx = np.asarray(ch.indices.to_numpy(zero_copy_only=False))
+            if remap.size and not np.array_equal(remap, np.arange(remap.size)):
+                idx = remap[idx]
+            parts.append(idx.astype(np.uint8 if len(labels) <= 256 else np.int32, copy=False))
+        codes = np.concatenate(parts) if len(parts) != 1 else parts[0]
+        return Mode(list(labels), codes if parts else np.empty(0, np.int32))
 
     def array(self) -> NDArray[np.str_]:
         width = max((len(s) for s in self.labels), default=1) or 1
         lab = np.array(self.labels, dtype=f"<U{width}")
         return lab[self.codes] if lab.size else np.empty(0, dtype=f"<U{width}")
+
+
+#: The column groups stored as one (n, k) array: a reader may fill them in place
+#: (:func:`stack_for`), so that :func:`stacked` needs no copy.
+GROUPS: tuple[tuple[str, ...], ...] = (
+    B_COLUMNS,
+    tuple(QUATERNION_COLUMNS),
+    tuple(EPHEMERIS_COLUMNS[:3]),
+    tuple(EPHEMERIS_COLUMNS[3:]),
+    tuple(ONBOARD_COLUMNS),
+)
+
+
+def stack_for(name: str, n: int, stacks: dict[tuple[str, ...], NDArray[np.float64]]) -> Any:
+    """The column of an (n, k) float64 array of ``stacks`` (allocated once per group) that
+    column ``name`` of a group is written to, or None for a column of no group."""
+    for group in GROUPS:
+        if name in group:
+            if group not in stacks:
+                stacks[group] = np.empty((n, len(group)), dtype=np.float64)
+            return stacks[group][:, group.index(name)]
+    return None
+
+
+def stacked(cols: dict[str, NDArray[np.float64]], names: Sequence[str]) -> NDArray[np.float64]:
+    """The columns ``names`` side by side as an (n, k) array: their base without a copy when
+    they are the columns, in order, of one C-contiguous float64 array (:func:`stack_for`)."""
+    first = cols[names[0]]
+    base = first.base
+    if (
+        isinstance(base, np.ndarray)
+        and base.ndim == 2
+        and base.dtype == np.float64
+        and base.flags.c_contiguous
+        and base.shape == (first.shape[0], len(names))
+    ):
+        addr = base.__array_interface__["data"][0]
+        if all(
+            cols[c].base is base
+            and cols[c].strides == (8 * len(names),)
+            and cols[c].shape == first.shape
+            and cols[c].__array_interface__["data"][0] == addr + 8 * j
+            for j, c in enumerate(names)
+        ):
+            return base
+    return np.column_stack([cols[c] for c in names])
 
 
 def _first_true(mask: NDArray[np.bool_]) -> int | None:
@@ -171,7 +221,8 @@ def _show_time(t: float) -> str:
 
 
 def build(cols: dict[str, NDArray[np.float64]], mode: Mode, opts: Options, n: int) -> Telemetry:
-    """Value checks (package docstring, step 3) and the Telemetry. Raises CellError."""
+    """Value checks (package docstring, step 3) and the Telemetry. Raises CellError. ``cols``
+    is consumed: ``mtq`` is taken out of it once checked (its float64 copy freed early)."""
     with np.errstate(over="ignore", invalid="ignore"):
         found = _Findings()
         _cell_rules(found, cols, mode)
@@ -182,24 +233,18 @@ def build(cols: dict[str, NDArray[np.float64]], mode: Mode, opts: Options, n: in
             "time",
             lambda i: f"time {t[i]!r} is outside 1900-2199 (Unix seconds expected)",
         )
-        b = np.column_stack([cols[c] for c in B_COLUMNS])
-        bnorm = np.sqrt(np.einsum("ij,ij->i", b, b))
-        found.add(
-            4,
-            bnorm > opts.sensor_range_nT,
-            ",".join(B_COLUMNS),
-            lambda i: (
-                f"|B| = {bnorm[i]:.3f} nT exceeds the sensor range of {opts.sensor_range_nT:g} nT"
-            ),
-        )
+        b = stacked(cols, B_COLUMNS)
+        _sensor_range_rule(found, b, opts)
         if n > 1:
             _increasing_rule(found, t)
         q = _quaternion_rule(found, cols, opts)
         found.raise_first()
         r = v = None
         if "x" in cols:
-            r = np.column_stack([cols[c] for c in EPHEMERIS_COLUMNS[:3]])
-            v = np.column_stack([cols[c] for c in EPHEMERIS_COLUMNS[3:]])
+            r = stacked(cols, EPHEMERIS_COLUMNS[:3])
+            v = stacked(cols, EPHEMERIS_COLUMNS[3:])
+        mtq = (cols.pop("mtq") != 0) if "mtq" in cols else None
+        release()
         return Telemetry(
             time_unix=t,
             b_nT=b,
@@ -207,13 +252,24 @@ def build(cols: dict[str, NDArray[np.float64]], mode: Mode, opts: Options, n: in
             quat_wxyz=q() if q is not None else None,
             r_km=r,
             v_km_s=v,
-            mtq=(cols["mtq"] != 0) if "mtq" in cols else None,
+            mtq=mtq,
             temperature_C=cols.get("temperature"),
             hk={k: c for k, c in cols.items() if HK_NAME.fullmatch(k)},
-            onboard_bias_nT=(
-                np.column_stack([cols[c] for c in ONBOARD_COLUMNS]) if "ob_x" in cols else None
-            ),
+            onboard_bias_nT=(stacked(cols, ONBOARD_COLUMNS) if "ob_x" in cols else None),
         )
+
+
+def _sensor_range_rule(found: _Findings, b: NDArray[np.float64], opts: Options) -> None:
+    """|B| within the sensor range (rule 4); the norms are kept only for a failing row."""
+    bnorm = np.sqrt(np.einsum("ij,ij->i", b, b))
+    found.add(
+        4,
+        bnorm > opts.sensor_range_nT,
+        ",".join(B_COLUMNS),
+        lambda i: (
+            f"|B| = {bnorm[i]:.3f} nT exceeds the sensor range of {opts.sensor_range_nT:g} nT"
+        ),
+    )
 
 
 class _Findings:
@@ -281,7 +337,7 @@ def _quaternion_rule(
     every rule has passed (None without quaternion columns)."""
     if "qw" not in cols:
         return None
-    q = np.column_stack([cols[c] for c in QUATERNION_COLUMNS])
+    q = stacked(cols, QUATERNION_COLUMNS)
     qn = np.sqrt(np.einsum("ij,ij->i", q, q))
     found.add(
         6,

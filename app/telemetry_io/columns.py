@@ -3,7 +3,9 @@
 A reader wraps its decoded columns in a :class:`ColumnSource` (how to turn one named column
 into times, a mode dictionary or float64 numbers); :func:`convert_columns` runs the
 conversions in column order, reports the row-major first cell problem of any column, then the
-value checks (``checks.build``), naming the 1-based row and the column.
+value checks (``checks.build``), naming the 1-based row and the column. The columns of a group
+(``bx,by,bz``, the quaternion, the ephemeris, the onboard bias) are copied one at a time into
+their (n, k) array as they are converted, so a source may free each column once it is read.
 """
 
 from __future__ import annotations
@@ -16,7 +18,8 @@ from numpy.typing import NDArray
 
 from calib_core import Telemetry
 
-from .checks import Mode, Options, build, first_cell_error
+from .allocation import release
+from .checks import Mode, Options, build, first_cell_error, stack_for
 from .errors import CellError, PassValidationError
 
 
@@ -41,6 +44,7 @@ def convert_columns(names: Sequence[str], source: ColumnSource, opts: Options, n
     PassValidationError naming the row (1-based) and the column of the first problem."""
     cols: dict[str, NDArray[np.float64]] = {}
     modes: list[Mode] = []
+    stacks: dict[tuple[str, ...], NDArray[np.float64]] = {}
 
     def conv(name: str) -> Callable[[], None]:
         def run() -> None:
@@ -49,7 +53,14 @@ def convert_columns(names: Sequence[str], source: ColumnSource, opts: Options, n
             elif name == "mode":
                 modes.append(source.mode())
             else:
-                cols[name] = source.number(name)
+                # a column of a group (bx, by, bz, ...) goes straight into its (n, k) array
+                dest = stack_for(name, n, stacks)
+                if dest is None:
+                    cols[name] = source.number(name)
+                else:
+                    dest[:] = source.number(name)
+                    cols[name] = dest
+            release()
 
         return run
 

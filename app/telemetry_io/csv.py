@@ -22,10 +22,19 @@ from numpy.typing import NDArray
 
 from calib_core import REQUIRED_COLUMNS, Telemetry
 
+from .allocation import release
 from .cells import ISO_RE, NUMBER_RE, strings_to_float
-from .checks import Mode, Options, build, check_columns, check_count, first_cell_error
+from .checks import (
+    Mode,
+    Options,
+    build,
+    check_columns,
+    check_count,
+    first_cell_error,
+    stack_for,
+)
 from .errors import CellError, PassTooLarge, PassValidationError, show
-from .times import parse_time_strings
+from .times import parse_time_chunks, parse_time_strings
 
 _CSV_BLOCK_ROWS = 65_536
 _CSV_BLOCK_BYTES = 4 << 20
@@ -127,24 +136,40 @@ def _has_padded_number(body: bytes, header: list[str]) -> bool:
 
 
 def _parse_csv_fast(body: bytes, header: list[str], opts: Options) -> Telemetry:
+    if _has_padded_number(body, header):
+        raise FastPathError()
     table = _read_arrow(body, header, {h: _arrow_csv_type(h) for h in header}, header)
     n = table.num_rows
     if n > opts.max_samples:
         raise PassTooLarge(n, opts.max_samples)
     if n == 0 or any(table.column(h).null_count for h in header):
         raise FastPathError()
-    if _has_padded_number(body, header):
-        raise FastPathError()
+    # each Arrow column is dropped once converted (no combined copies)
+    columns = {h: table.column(h) for h in header}
+    del table
     try:
         cols: dict[str, NDArray[np.float64]] = {}
+        stacks: dict[tuple[str, ...], NDArray[np.float64]] = {}
         for h in header:
             if h not in ("time", "mode"):
-                cols[h] = np.asarray(table.column(h).to_numpy(), dtype=np.float64)
-        cols["time"], _ = parse_time_strings(table.column("time").combine_chunks())
-        mode = Mode.from_arrow(table.column("mode"))
+                dest = stack_for(h, n, stacks)
+                cols[h] = _fill(np.empty(n) if dest is None else dest, columns.pop(h))
+                release()
+        cols["time"] = parse_time_chunks(columns.pop("time"))
+        release()
+        mode = Mode.from_arrow(columns.pop("mode"))
         return build(cols, mode, opts, n)
     except CellError:
         raise FastPathError() from None
+
+
+def _fill(dest: NDArray[np.float64], col: pa.ChunkedArray) -> NDArray[np.float64]:
+    """Copy a float64 column chunk by chunk into ``dest`` (and return it)."""
+    lo = 0
+    for chunk in col.chunks:
+        dest[lo : lo + len(chunk)] = chunk.to_numpy(zero_copy_only=False)
+        lo += len(chunk)
+    return dest
 
 
 def _decode_csv(body: bytes, header: list[str]) -> str:

@@ -127,14 +127,15 @@ def _convert(name: str, values: list[Any]) -> NDArray[np.float64] | Mode:
     return _json_floats(values, name, allow_bool=name == "mtq")
 
 
-def _screen_length(text: str, idx: int, opts: Options) -> None:
-    """413 when the flat array at ``text[idx]`` (no strings, no nesting before its first ``]``)
+def _screen_length(doc: _Doc, idx: int, opts: Options) -> None:
+    """413 when the flat array at ``idx`` (no strings, no nesting before its first ``]``)
     holds more values than the row limit, counted by its commas before it is decoded."""
-    if not text.startswith("[", idx):
+    buf, t = doc.buf, doc.tokens
+    if not buf.startswith(t["["], idx):
         return
-    end = text.find("]", idx)
-    commas = text.count(",", idx, end) if end > 0 else 0
-    if commas >= opts.max_samples and max(text.find(c, idx + 1, end) for c in '"[{') < 0:
+    end = buf.find(t["]"], idx)
+    commas = buf.count(t[","], idx, end) if end > 0 else 0
+    if commas >= opts.max_samples and max(buf.find(t[c], idx + 1, end) for c in '"[{') < 0:
         raise PassTooLarge(commas + 1, opts.max_samples)
 
 
@@ -171,54 +172,89 @@ def _fast_member(
     return col, numbers[1]
 
 
-def _members(text: str, opts: Options, body: bytes | None = None) -> list[_Column]:
-    """The top-level members of the object in ``text``, each column converted as it is read
-    (``body``: the body when it is ASCII, for :func:`_fast_member`). Raises
-    json.JSONDecodeError with the standard decoder's messages."""
+_WS_BYTES = re.compile(rb"[ \t\n\r]*")
+#: a key the decoder must read: an escape or a control character before its closing quote
+_KEY_SPECIAL = re.compile(rb'[\x00-\x1f\\"]')
 
-    def ws(text: str, i: int) -> re.Match[str]:
-        m = _WS.match(text, i)
+
+class _Doc:
+    """The body as :func:`_members` reads it: an ASCII (UTF-8) body as its bytes, decoded to
+    text only when the standard decoder or an error message needs it (offsets are the same);
+    any other body as its decoded text."""
+
+    def __init__(self, body: bytes) -> None:
+        self.body = body
+        self.ascii = body.isascii() and json.detect_encoding(body) == "utf-8"
+        self._text: str | None = None if self.ascii else _decode_text(body)
+        self.buf: Any = body if self.ascii else self._text
+        self.ws: re.Pattern[Any] = _WS_BYTES if self.ascii else _WS
+        self.tokens: dict[str, Any] = {c: c.encode() if self.ascii else c for c in '{}[]":,'}
+
+    @property
+    def text(self) -> str:
+        if self._text is None:
+            self._text = _decode_text(self.body)
+        return self._text
+
+    def error(self, msg: str, idx: int) -> json.JSONDecodeError:
+        return json.JSONDecodeError(msg, self.text, idx)
+
+    def key(self, idx: int) -> tuple[str, int]:
+        """The string starting just after the quote at ``idx - 1``, and the offset past it."""
+        if self.ascii:
+            m = _KEY_SPECIAL.search(self.body, idx)
+            if m is not None and m.group() == b'"':
+                return self.body[idx : m.start()].decode("ascii"), m.end()
+        key, end = scanstring(self.text, idx)
+        return key, end
+
+    def skip_ws(self, i: int) -> int:
+        m = self.ws.match(self.buf, i)
         assert m is not None  # the pattern matches the empty string
-        return m
+        return m.end()
 
-    idx = ws(text, 0).end()
-    if not text.startswith("{", idx):
+
+def _members(doc: _Doc, opts: Options) -> list[_Column]:
+    """The top-level members of the object in ``doc``, each column converted as it is read
+    (an ASCII body's arrays by :func:`_fast_member` where they can). Raises
+    json.JSONDecodeError with the standard decoder's messages."""
+    buf, t = doc.buf, doc.tokens
+    idx = doc.skip_ws(0)
+    if not buf.startswith(t["{"], idx):
         raise _NotAnObjectError()
     out: list[_Column] = []
-    idx = ws(text, idx + 1).end()
-    if text.startswith("}", idx):
+    idx = doc.skip_ws(idx + 1)
+    if buf.startswith(t["}"], idx):
         idx += 1
     else:
         while True:
-            if not text.startswith('"', idx):
-                raise json.JSONDecodeError(
-                    "Expecting property name enclosed in double quotes", text, idx
-                )
-            key, idx = scanstring(text, idx + 1)
-            idx = ws(text, idx).end()
-            if not text.startswith(":", idx):
-                raise json.JSONDecodeError("Expecting ':' delimiter", text, idx)
-            idx = ws(text, idx + 1).end()
-            _screen_length(text, idx, opts)
-            fast = _fast_member(body, idx, key, out)
+            if not buf.startswith(t['"'], idx):
+                raise doc.error("Expecting property name enclosed in double quotes", idx)
+            key, idx = doc.key(idx + 1)
+            idx = doc.skip_ws(idx)
+            if not buf.startswith(t[":"], idx):
+                raise doc.error("Expecting ':' delimiter", idx)
+            idx = doc.skip_ws(idx + 1)
+            _screen_length(doc, idx, opts)
+            fast = _fast_member(doc.body if doc.ascii else None, idx, key, out)
             if fast is not None:
                 out.append(fast[0])
                 idx = fast[1]
             else:
-                value, idx = _DECODER.raw_decode(text, idx)
+                value, idx = _DECODER.raw_decode(doc.text, idx)
                 out.append(_read_member(key, value, out))
                 del value
-            idx = ws(text, idx).end()
-            if text.startswith(",", idx):
-                idx = ws(text, idx + 1).end()
+            idx = doc.skip_ws(idx)
+            if buf.startswith(t[","], idx):
+                idx = doc.skip_ws(idx + 1)
                 continue
-            if not text.startswith("}", idx):
-                raise json.JSONDecodeError("Expecting ',' delimiter", text, idx)
+            if not buf.startswith(t["}"], idx):
+                raise doc.error("Expecting ',' delimiter", idx)
             idx += 1
             break
-    idx = ws(text, idx).end()
-    if idx != len(text):
-        raise json.JSONDecodeError("Extra data", text, idx)
+    idx = doc.skip_ws(idx)
+    if idx != len(buf):
+        raise doc.error("Extra data", idx)
     return out
 
 
@@ -242,10 +278,12 @@ class _Converted(ColumnSource):
         self.columns = columns
 
     def _get(self, name: str) -> Any:
+        """A column's values, once: dropped here, so that a copy into its group frees them."""
         col = self.columns[name]
         if col.error is not None:
             raise col.error
-        return col.values
+        values, col.values = col.values, None
+        return values
 
     def time(self) -> NDArray[np.float64]:
         out: NDArray[np.float64] = self._get("time")
@@ -269,10 +307,9 @@ def _decode_text(body: bytes) -> str:
 
 def parse_json(body: bytes, opts: Options) -> Telemetry:
     """A columnar JSON pass (package docstring for the rules)."""
-    text = _decode_text(body)
+    doc = _Doc(body)
     try:
-        ascii_body = body.isascii() and json.detect_encoding(body) == "utf-8"
-        members = _members(text, opts, body if ascii_body else None)
+        members = _members(doc, opts)
     except json.JSONDecodeError as e:
         raise PassValidationError(
             f"not valid JSON: {e.msg} (JSON line {e.lineno}, column {e.colno})"
@@ -285,7 +322,7 @@ def parse_json(body: bytes, opts: Options) -> Telemetry:
         raise PassValidationError(
             'a JSON pass is one object of columns: {"time": [...], "bx": [...], ...}'
         ) from None
-    del text
+    del doc
     names = [c.name for c in members]
     for j, c in enumerate(members):
         if c.name in names[:j]:

@@ -96,8 +96,15 @@ def _number_block(u: NDArray[np.uint8]) -> NDArray[np.float64] | None:
     values = np.fromstring(core.tobytes(), dtype=np.float64, sep=",")
     if values.size != int(np.count_nonzero(core == _COMMA)) + 1 or not np.isfinite(values).all():
         return None  # beyond float64: the decoder's value and message
-    if np.signbit(values[values == 0]).any():
-        return None  # "-0" is the integer 0 (+0.0) to the decoder, "-0.0" is -0.0
+    negative_zeros = np.flatnonzero((values == 0) & np.signbit(values))
+    if negative_zeros.size:
+        # "-0" is the integer 0 (+0.0) to the decoder, "-0.0" (or "-0e0") is -0.0
+        commas = np.flatnonzero(core == _COMMA)
+        starts = np.concatenate(([0], commas + 1))
+        ends = np.concatenate((commas, [core.size]))
+        for i in negative_zeros:
+            if ends[i] - starts[i] == 2:  # the token is exactly "-0"
+                values[i] = 0.0
     return values
 
 

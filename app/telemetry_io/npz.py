@@ -9,7 +9,9 @@ against the bytes its member holds, before any array is allocated or decompresse
 from __future__ import annotations
 
 import io
+import struct
 import zipfile
+import zlib
 from typing import IO, Any
 
 import numpy as np
@@ -25,6 +27,8 @@ from .errors import CellError, PassTooLarge, PassValidationError
 from .times import ns_to_unix, parse_time_strings
 
 _NPY_MAGIC = b"\x93NUMPY"
+#: A zip local file header (signature ... file name length, extra field length).
+_LOCAL_HEADER = struct.Struct("<4s5H3L2H")
 
 
 def _numpy_column(name: str, a: NDArray[Any]) -> NDArray[np.float64]:
@@ -42,9 +46,9 @@ def _numpy_time(a: NDArray[Any]) -> NDArray[np.float64]:
         nat = np.isnat(a)
         if nat.any():
             raise CellError(int(np.argmax(nat)), "time", "empty cell (NaT)")
-        return ns_to_unix(a.astype("datetime64[ns]").astype(np.int64))
+        return ns_to_unix(a)
     if a.dtype.kind in "US":
-        arr = pa.array(a.astype(str), pa.string())
+        arr = pa.array(a if a.dtype.kind == "U" else a.astype(str), pa.string())
         return parse_time_strings(arr)[0]
     raise PassValidationError(
         f"column 'time' has dtype {a.dtype}; use float Unix seconds, datetime64 or ISO strings",
@@ -57,7 +61,7 @@ class _Arrays(ColumnSource):
         self.arrays = arrays
 
     def time(self) -> NDArray[np.float64]:
-        return _numpy_time(self.arrays["time"])
+        return _numpy_time(self.arrays.pop("time"))
 
     def mode(self) -> Mode:
         a = self.arrays["mode"]
@@ -65,10 +69,10 @@ class _Arrays(ColumnSource):
             raise PassValidationError(
                 f"column 'mode' has dtype {a.dtype}; strings are required", column="mode"
             )
-        return Mode.from_arrow(pa.array(a.astype(str), pa.string()))
+        return Mode.from_arrow(pa.array(a if a.dtype.kind == "U" else a.astype(str), pa.string()))
 
     def number(self, name: str) -> NDArray[np.float64]:
-        return _numpy_column(name, self.arrays[name])
+        return _numpy_column(name, self.arrays.pop(name))
 
 
 def _open(body: bytes) -> zipfile.ZipFile:
@@ -116,7 +120,29 @@ def _declared(zf: zipfile.ZipFile, opts: Options) -> dict[str, zipfile.ZipInfo]:
     return dict(zip(names, infos, strict=True))
 
 
-def _read_member(zf: zipfile.ZipFile, name: str, info: zipfile.ZipInfo, n: int) -> NDArray[Any]:
+def _stored_data(body: bytes, info: zipfile.ZipInfo) -> int | None:
+    """Offset in ``body`` of the bytes of a member stored uncompressed (and not encrypted),
+    after its CRC-32 is checked as zipfile would; None for any other member."""
+    if info.compress_type != zipfile.ZIP_STORED or info.flag_bits & 0x1:
+        return None
+    at = info.header_offset
+    local = bytes(memoryview(body)[at : at + _LOCAL_HEADER.size])
+    if len(local) < _LOCAL_HEADER.size:
+        return None
+    magic, *_, name_len, extra_len = _LOCAL_HEADER.unpack(local)
+    start: int = at + _LOCAL_HEADER.size + name_len + extra_len
+    if magic != b"PK\x03\x04" or start + info.file_size > len(body):
+        return None
+    if zlib.crc32(memoryview(body)[start : start + info.file_size]) != info.CRC:
+        raise PassValidationError(
+            f"cannot read array: Bad CRC-32 for file {info.filename!r}", column=info.filename[:-4]
+        )
+    return start
+
+
+def _read_member(
+    body: bytes, zf: zipfile.ZipFile, name: str, info: zipfile.ZipInfo, n: int
+) -> NDArray[Any]:
     with zf.open(info) as fp:
         _, dtype, start = _header(fp, info.filename)
         if info.file_size < start + n * dtype.itemsize:
@@ -125,6 +151,9 @@ def _read_member(zf: zipfile.ZipFile, name: str, info: zipfile.ZipInfo, n: int) 
                 f"{info.file_size - start} bytes of data",
                 column=name,
             )
+    at = _stored_data(body, info)
+    if at is not None:  # an uncompressed member (numpy.savez): its bytes in the body, no copy
+        return np.frombuffer(body, dtype=dtype, count=n, offset=at + start)
     with zf.open(info) as fp:
         try:
             return np.asarray(npy_format.read_array(fp, allow_pickle=False))
@@ -152,9 +181,9 @@ def _shapes(zf: zipfile.ZipFile, members: dict[str, zipfile.ZipInfo]) -> dict[st
 
 def parse_npz(body: bytes, opts: Options) -> Telemetry:
     """An NPZ pass (package docstring for the rules)."""
-    with _open(body) as zf:
+    with _open(body) as zf:  # read in place: io.BytesIO of bytes shares them
         members = _declared(zf, opts)
         n = check_lengths(_shapes(zf, members))
         check_count(n, opts)
-        arrays = {name: _read_member(zf, name, info, n) for name, info in members.items()}
+        arrays = {name: _read_member(body, zf, name, info, n) for name, info in members.items()}
     return convert_columns(list(members), _Arrays(arrays), opts, n)

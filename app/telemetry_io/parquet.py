@@ -19,7 +19,7 @@ from calib_core import Telemetry
 from .checks import Mode, Options, check_columns, check_count
 from .columns import ColumnSource, convert_columns
 from .errors import CellError, PassTooLarge, PassValidationError
-from .times import ns_to_unix, parse_time_strings
+from .times import ns_to_unix, parse_time_chunks, parse_time_strings
 
 
 def _is_text(typ: pa.DataType) -> bool:
@@ -53,31 +53,70 @@ def _expanded_size(col: pa.ChunkedArray) -> int:
     return total
 
 
+def _dictionary_rows_bound(body: bytes, pf: pq.ParquetFile, name: str) -> int:
+    """An upper bound of the bytes a string column expands to, from its footer and its
+    dictionaries alone: per row group, the uncompressed pages (plain values) plus, when the
+    chunk has a dictionary, 4 + its longest value bytes a row. The dictionary of a chunk is the
+    one of its first row, read alone (a chunk holds at most one dictionary page)."""
+    md = pf.metadata
+    j = pf.schema_arrow.get_field_index(name)
+    total = 0
+    for i in range(md.num_row_groups):
+        chunk = md.row_group(i).column(j)
+        rows = md.row_group(i).num_rows
+        longest = 0
+        if chunk.has_dictionary_page and rows:
+            first = pq.ParquetFile(pa.BufferReader(body), metadata=md, read_dictionary=[name])
+            batch = next(first.iter_batches(batch_size=1, row_groups=[i], columns=[name]), None)
+            col = batch.column(0) if batch is not None else None
+            if col is not None and pa.types.is_dictionary(col.type) and len(col.dictionary):
+                lengths = pc.binary_length(col.dictionary)
+                longest = int(pc.max(lengths).as_py() or 0)
+        total += chunk.total_uncompressed_size + rows * (4 + longest)
+    return total
+
+
 class _Table(ColumnSource):
-    def __init__(self, table: pa.Table, opts: Options) -> None:
-        self.table = table
+    """The columns of a Parquet file, each read when it is converted (and freed after)."""
+
+    def __init__(self, body: bytes, pf: pq.ParquetFile, opts: Options) -> None:
+        self.body = body
+        self.metadata = pf.metadata
+        self.pf = pf
         self.opts = opts
 
-    def _column(self, name: str) -> pa.ChunkedArray:
-        col = self.table.column(name)
+    def _read(self, name: str, dictionary: bool = False) -> pa.ChunkedArray:
+        pf = pq.ParquetFile(
+            pa.BufferReader(self.body),
+            metadata=self.metadata,
+            read_dictionary=[name] if dictionary else None,
+        )
+        return pf.read(columns=[name], use_threads=False).column(0)
+
+    def _column(self, name: str, dictionary: bool = False) -> pa.ChunkedArray:
+        col = self._read(name, dictionary)
         if col.null_count:
             i = int(np.argmax(np.asarray(col.is_null().to_numpy(zero_copy_only=False))))
             raise CellError(i, name, "empty cell (null)")
         return col
 
     def time(self) -> NDArray[np.float64]:
-        col = self._column("time")
-        typ = col.type
+        typ = self.pf.schema_arrow.field("time").type
         if pa.types.is_timestamp(typ):
-            ns = col.cast(pa.timestamp("ns")).cast(pa.int64()).to_numpy()
-            return ns_to_unix(np.asarray(ns, dtype=np.int64))
+            col = self._column("time").cast(pa.timestamp("ns")).cast(pa.int64())
+            return np.concatenate([ns_to_unix(c.to_numpy()) for c in col.chunks])
         if _is_text(typ):
+            limit = self.opts.max_decoded_bytes
+            if _dictionary_rows_bound(self.body, self.pf, "time") <= limit:
+                # bounded without expanding: read as plain strings (no dictionary to build)
+                return parse_time_chunks(self._column("time").cast(pa.string()))
+            col = self._column("time", dictionary=True)
             size = _expanded_size(col)
-            if size > self.opts.max_decoded_bytes:
-                raise PassTooLarge(size, self.opts.max_decoded_bytes, unit="bytes once decoded")
+            if size > limit:
+                raise PassTooLarge(size, limit, unit="bytes once decoded")
             return parse_time_strings(col.cast(pa.string()).combine_chunks())[0]
         if pa.types.is_integer(typ) or pa.types.is_floating(typ):
-            return np.asarray(col.to_numpy(), dtype=np.float64)
+            return np.asarray(self._column("time").to_numpy(), dtype=np.float64)
         raise PassValidationError(
             f"column 'time' has type {typ}; use float Unix seconds, a timestamp "
             "or ISO 8601 strings",
@@ -85,22 +124,21 @@ class _Table(ColumnSource):
         )
 
     def mode(self) -> Mode:
-        col = self._column("mode")
-        if not _is_text(col.type):
+        typ = self.pf.schema_arrow.field("mode").type
+        if not _is_text(typ):
             raise PassValidationError(
-                f"column 'mode' has type {col.type}; strings are required", column="mode"
+                f"column 'mode' has type {typ}; strings are required", column="mode"
             )
-        return Mode.from_arrow(col)
+        return Mode.from_arrow(self._column("mode", dictionary=True))
 
     def number(self, name: str) -> NDArray[np.float64]:
-        col = self._column(name)
-        typ = col.type
+        typ = self.pf.schema_arrow.field(name).type
         numeric = pa.types.is_integer(typ) or pa.types.is_floating(typ)
         if not (numeric or (name == "mtq" and pa.types.is_boolean(typ))):
             raise PassValidationError(
                 f"column {name!r} has type {typ}; a numeric column is required", column=name
             )
-        return np.asarray(col.cast(pa.float64()).to_numpy(), dtype=np.float64)
+        return np.asarray(self._column(name).cast(pa.float64()).to_numpy(), dtype=np.float64)
 
 
 def parse_parquet(body: bytes, opts: Options) -> Telemetry:
@@ -115,8 +153,6 @@ def parse_parquet(body: bytes, opts: Options) -> Telemetry:
         if size > opts.max_decoded_bytes:
             raise PassTooLarge(size, opts.max_decoded_bytes, unit="bytes once decompressed")
         opts.decoded(size)
-        text = [f.name for f in pf.schema_arrow if _is_text(f.type)]
-        table = pq.ParquetFile(pa.BufferReader(body), read_dictionary=text).read()
+        return convert_columns(names, _Table(body, pf, opts), opts, n)
     except (pa.ArrowException, OSError) as e:
         raise PassValidationError(f"not a valid Parquet file: {e}") from None
-    return convert_columns(names, _Table(table, opts), opts, n)

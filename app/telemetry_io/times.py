@@ -58,10 +58,22 @@ def sec_ns_to_unix(sec: NDArray[np.int64], frac_ns: NDArray[np.int64]) -> NDArra
     return np.asarray(sec.astype(np.float64) + frac_ns.astype(np.float64) / 1e9, np.float64)
 
 
-def ns_to_unix(ns: NDArray[np.int64]) -> NDArray[np.float64]:
-    """Integer nanoseconds since 1970 to float64 Unix seconds (see :func:`sec_ns_to_unix`)."""
-    s, r = np.divmod(np.asarray(ns, dtype=np.int64), 1_000_000_000)
-    return sec_ns_to_unix(s, r)
+#: Rows converted at once by the time parsers (bounds their temporaries to a few MB).
+BLOCK_ROWS = 1 << 16
+
+
+def ns_to_unix(ns: NDArray[Any]) -> NDArray[np.float64]:
+    """Integer nanoseconds since 1970 (any integer or ``datetime64`` dtype, converted per block
+    of :data:`BLOCK_ROWS`) to float64 Unix seconds (see :func:`sec_ns_to_unix`)."""
+    out = np.empty(len(ns), dtype=np.float64)
+    for lo in range(0, len(ns), BLOCK_ROWS):
+        block = ns[lo : lo + BLOCK_ROWS]
+        if block.dtype.kind == "M":
+            block = block.astype("datetime64[ns]").view(np.int64)
+        block = np.asarray(block, dtype=np.int64)
+        s, r = np.divmod(block, 1_000_000_000)
+        out[lo : lo + len(block)] = sec_ns_to_unix(s, r)
+    return out
 
 
 def string_matrix_parts(arr: pa.Array) -> tuple[NDArray[np.int64], NDArray[np.uint8]]:
@@ -224,6 +236,19 @@ _RANGE_MESSAGES = {
 
 
 def _iso_to_unix(arr: pa.Array, column: str = "time") -> NDArray[np.float64]:
+    """Exact ISO 8601 parse of a string array (no nulls) to float64 Unix seconds (UTC), per
+    block of :data:`BLOCK_ROWS` rows (in order: the first block with a bad row reports it)."""
+    out = np.empty(len(arr), dtype=np.float64)
+    for lo in range(0, len(arr), BLOCK_ROWS):
+        block = arr.slice(lo, BLOCK_ROWS)
+        try:
+            out[lo : lo + len(block)] = _iso_block(block, column)
+        except CellError as e:
+            raise CellError(lo + e.index, e.column, e.message) from None
+    return out
+
+
+def _iso_block(arr: pa.Array, column: str) -> NDArray[np.float64]:
     """Exact ISO 8601 parse of a string array (no nulls) to float64 Unix seconds (UTC).
 
     Vectorised per layout (length, fraction digits, zone form): the first unparsed row gives a
@@ -287,6 +312,23 @@ def _iso_to_unix(arr: pa.Array, column: str = "time") -> NDArray[np.float64]:
     if first_bad is not None:
         raise CellError(first_bad[0], column, first_bad[1])
     return sec_ns_to_unix(sec_out, ns_out)
+
+
+def parse_time_chunks(col: pa.ChunkedArray) -> NDArray[np.float64]:
+    """:func:`parse_time_strings` of a chunked string column, chunk by chunk (no combined
+    copy); a CellError names the row of the whole column."""
+    out = np.empty(len(col), dtype=np.float64)
+    fmt: str | None = None
+    lo = 0
+    for chunk in col.chunks:
+        if len(chunk) == 0:
+            continue
+        try:
+            out[lo : lo + len(chunk)], fmt = parse_time_strings(chunk, fmt)
+        except CellError as e:
+            raise CellError(lo + e.index, e.column, e.message) from None
+        lo += len(chunk)
+    return out
 
 
 def parse_time_strings(
