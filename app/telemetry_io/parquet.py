@@ -16,10 +16,11 @@ from numpy.typing import NDArray
 
 from calib_core import Telemetry
 
+from .cells import first_empty
 from .checks import Mode, Options, check_columns, check_count
 from .columns import ColumnSource, convert_columns
 from .errors import CellError, PassTooLarge, PassValidationError
-from .times import ns_to_unix, parse_time_chunks, parse_time_strings
+from .times import BLOCK_ROWS, ns_to_unix, parse_time_strings
 
 
 def _is_text(typ: pa.DataType) -> bool:
@@ -76,6 +77,15 @@ def _dictionary_rows_bound(body: bytes, pf: pq.ParquetFile, name: str) -> int:
     return total
 
 
+def _check_rows(name: str, rows: int, declared: int, at_most: bool = False) -> None:
+    """A column must hold the rows the footer declares (``at_most``: not more, so far)."""
+    if rows > declared or (rows != declared and not at_most):
+        raise PassValidationError(
+            f"not a valid Parquet file: column {name!r} holds {rows} rows, the footer "
+            f"declares {declared}"
+        )
+
+
 class _Table(ColumnSource):
     """The columns of a Parquet file, each read when it is converted (and freed after)."""
 
@@ -95,6 +105,7 @@ class _Table(ColumnSource):
 
     def _column(self, name: str, dictionary: bool = False) -> pa.ChunkedArray:
         col = self._read(name, dictionary)
+        _check_rows(name, len(col), self.metadata.num_rows)
         if col.null_count:
             i = int(np.argmax(np.asarray(col.is_null().to_numpy(zero_copy_only=False))))
             raise CellError(i, name, "empty cell (null)")
@@ -109,7 +120,7 @@ class _Table(ColumnSource):
             limit = self.opts.max_decoded_bytes
             if _dictionary_rows_bound(self.body, self.pf, "time") <= limit:
                 # bounded without expanding: read as plain strings (no dictionary to build)
-                return parse_time_chunks(self._column("time").cast(pa.string()))
+                return self._time_batches()
             col = self._column("time", dictionary=True)
             size = _expanded_size(col)
             if size > limit:
@@ -122,6 +133,43 @@ class _Table(ColumnSource):
             "or ISO 8601 strings",
             column="time",
         )
+
+    def _time_batches(self) -> NDArray[np.float64]:
+        """ISO times read and parsed per batch of rows (no whole column of strings). The first
+        null, else the first empty cell, else the first bad time is reported, as for a whole
+        column."""
+        pf = pq.ParquetFile(pa.BufferReader(self.body), metadata=self.metadata)
+        out = np.empty(self.metadata.num_rows, dtype=np.float64)
+        fmt: str | None = None
+        null = empty = None
+        bad: CellError | None = None
+        lo = 0
+        for batch in pf.iter_batches(batch_size=BLOCK_ROWS, columns=["time"], use_threads=False):
+            arr = batch.column(0)
+            if arr.null_count:
+                nulls = np.asarray(arr.is_null().to_numpy(zero_copy_only=False))
+                null = lo + int(np.argmax(nulls))
+                break
+            _check_rows("time", lo + len(arr), len(out), at_most=True)
+            arr = arr.cast(pa.string())
+            at = first_empty(arr) if empty is None else None
+            if at is not None:
+                empty = lo + at
+            if empty is None and bad is None:
+                try:
+                    out[lo : lo + len(arr)], fmt = parse_time_strings(arr, fmt)
+                except CellError as e:
+                    bad = CellError(lo + e.index, e.column, e.message)
+            lo += len(arr)
+        if null is None:
+            _check_rows("time", lo, len(out))
+        if null is not None:
+            raise CellError(null, "time", "empty cell (null)")
+        if empty is not None:
+            raise CellError(empty, "time", "empty cell")
+        if bad is not None:
+            raise bad
+        return out
 
     def mode(self) -> Mode:
         typ = self.pf.schema_arrow.field("mode").type
