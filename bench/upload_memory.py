@@ -17,7 +17,13 @@ read (``/proc/self/clear_refs``), and the figure is the peak during the parse mi
 resident set before it (numpy, Arrow and Python allocations alike). Repeated ``--repeat``
 times (default 3); min/median/max are printed.
 
-    python bench/upload_memory.py [--repeat 3] [--only csv-day,npz-bomb,...]
+By default the process first parses a small pass (2,000 rows) of the same format, as a server
+has done before its next upload (``warm_up`` at start, and every upload before): the figure is
+then the memory of this upload, without the one-time cost of the first parse of a format in a
+process (library code paged in, the Parquet reader's buffers: about 0.2-0.3x of a CSV day,
+0.7-1.6x of a Parquet day). ``--cold`` measures the first parse of a fresh process instead.
+
+    python bench/upload_memory.py [--repeat 3] [--only csv-day,npz-bomb,...] [--cold]
 """
 
 from __future__ import annotations
@@ -56,6 +62,9 @@ def rss_kib(field):
                 return int(line.split()[1])
     raise RuntimeError(field)
 
+if sys.argv[4]:
+    with open(sys.argv[4], "rb") as f:
+        parse_pass(f.read(), sys.argv[2])  # the small pass of the same format first
 with open(sys.argv[1], "rb") as f:
     body = f.read()
 with open("/proc/self/clear_refs", "w") as f:
@@ -79,9 +88,8 @@ print(json.dumps({"peak_bytes": (peak - before) * 1024, "seconds": seconds, "out
 # bodies
 
 
-def _day_columns() -> dict[str, np.ndarray]:
+def _day_columns(n: int = DAY_ROWS) -> dict[str, np.ndarray]:
     rng = np.random.default_rng(1)
-    n = DAY_ROWS
     t = T0 + 0.1 * np.arange(n)
     phase = 2 * np.pi * t / 5_900.0
     b = np.column_stack(
@@ -98,10 +106,10 @@ def _day_columns() -> dict[str, np.ndarray]:
     }
 
 
-def _day_telemetry() -> object:
+def _day_telemetry(n: int = DAY_ROWS) -> object:
     from calib_core import Telemetry
 
-    c = _day_columns()
+    c = _day_columns(n)
     return Telemetry(
         time_unix=c["time"],
         b_nT=np.column_stack([c["bx"], c["by"], c["bz"]]),
@@ -110,16 +118,16 @@ def _day_telemetry() -> object:
     )
 
 
-def csv_day() -> bytes:
+def csv_day(n: int = DAY_ROWS) -> bytes:
     from app.telemetry_io import write_pass_csv
 
-    return write_pass_csv(_day_telemetry())  # type: ignore[arg-type]
+    return write_pass_csv(_day_telemetry(n))  # type: ignore[arg-type]
 
 
-def json_day() -> bytes:
+def json_day(n: int = DAY_ROWS) -> bytes:
     from calib_core import unix_to_iso_array
 
-    c = _day_columns()
+    c = _day_columns(n)
     doc = {
         "time": unix_to_iso_array(c["time"]).tolist(),
         **{k: c[k].tolist() for k in ("bx", "by", "bz", "mode", "mtq")},
@@ -127,16 +135,16 @@ def json_day() -> bytes:
     return json.dumps(doc, separators=(",", ":")).encode()
 
 
-def npz_day(compressed: bool = False) -> bytes:
-    c = _day_columns()
+def npz_day(compressed: bool = False, n: int = DAY_ROWS) -> bytes:
+    c = _day_columns(n)
     c["time"] = (c["time"] * 1e9).astype("int64").astype("datetime64[ns]")
     buf = io.BytesIO()
     (np.savez_compressed if compressed else np.savez)(buf, **c)
     return buf.getvalue()
 
 
-def parquet_day() -> bytes:
-    c = _day_columns()
+def parquet_day(n: int = DAY_ROWS) -> bytes:
+    c = _day_columns(n)
     table = pa.table({k: pa.array(v) for k, v in c.items()})
     out = io.BytesIO()
     pq.write_table(table, out)
@@ -203,9 +211,18 @@ CASES: dict[str, tuple[Callable[[], bytes], str]] = {
 }
 
 
-def measure(path: str, content_type: str) -> dict[str, object]:
+#: the small pass parsed first (not with ``--cold``), per content type
+WARM_UP: dict[str, Callable[[], bytes]] = {
+    "text/csv": lambda: csv_day(2_000),
+    "application/json": lambda: json_day(2_000),
+    "application/x-npz": lambda: npz_day(n=2_000),
+    "application/vnd.apache.parquet": lambda: parquet_day(2_000),
+}
+
+
+def measure(path: str, content_type: str, warm_path: str = "") -> dict[str, object]:
     out = subprocess.run(
-        [sys.executable, "-c", _CHILD, path, content_type, str(ROOT)],
+        [sys.executable, "-c", _CHILD, path, content_type, str(ROOT), warm_path],
         check=True,
         capture_output=True,
         text=True,
@@ -219,6 +236,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--only", default="", help="comma-separated case names")
+    ap.add_argument("--cold", action="store_true", help="no small parse first (module docstring)")
     args = ap.parse_args()
     names = [n for n in args.only.split(",") if n] or list(CASES)
     print(
@@ -233,7 +251,11 @@ def main() -> None:
             Path(path).write_bytes(body)
             size = len(body)
             del body
-            runs = [measure(path, ctype) for _ in range(args.repeat)]
+            warm = ""
+            if not args.cold:
+                warm = str(Path(tmp) / f"{name}.warm")
+                Path(warm).write_bytes(WARM_UP[ctype]())
+            runs = [measure(path, ctype, warm) for _ in range(args.repeat)]
             peaks = sorted(float(r["peak_bytes"]) for r in runs)  # type: ignore[arg-type]
             mb = [p / 1e6 for p in (peaks[0], statistics.median(peaks), peaks[-1])]
             ratio = [p / size for p in (peaks[0], statistics.median(peaks), peaks[-1])]
