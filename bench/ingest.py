@@ -17,6 +17,7 @@ Targets: >= 500,000 samples/s, <= 16 bytes/sample; CSV and Parquet <= 3x pyarrow
 re-upload <= 0.2x a new upload.
 
     python bench/ingest.py [--rows 864000] [--repeat 5] [--database-url postgresql+psycopg://...]
+    python bench/ingest.py --parse-rounds 5   # the parse alone, in process, against pyarrow
 """
 
 from __future__ import annotations
@@ -121,6 +122,32 @@ def _profile(body: bytes) -> None:
     )
 
 
+def _parse_rounds(body: bytes, parquet: bytes, rounds: int) -> None:
+    """The parse alone (``parse_pass``, in this process) side by side with pyarrow's read of
+    the same CSV and Parquet bytes, ``rounds`` times: min / median / max of the ratios."""
+    from app.telemetry_io import parse_pass
+
+    parse_pass(body[: body.find(b"\n", 100_000) + 1], "text/csv")  # first-use costs
+    csv_r, pq_r = [], []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        pacsv.read_csv(pa.BufferReader(body))
+        t1 = time.perf_counter()
+        parse_pass(body, "text/csv")
+        t2 = time.perf_counter()
+        pq.read_table(pa.BufferReader(parquet))
+        t3 = time.perf_counter()
+        parse_pass(parquet, "application/vnd.apache.parquet")
+        t4 = time.perf_counter()
+        csv_r.append((t2 - t1) / (t1 - t0))
+        pq_r.append((t4 - t3) / (t3 - t2))
+    for label, r in (("CSV", csv_r), ("Parquet", pq_r)):
+        print(
+            f"RATIO parse alone / pyarrow, {label}: min {min(r):.2f} median {_mid(r):.2f} "
+            f"max {max(r):.2f}"
+        )
+
+
 def _mid(xs: list[float]) -> float:
     return sorted(xs)[len(xs) // 2]
 
@@ -188,6 +215,9 @@ def main() -> int:
     ap.add_argument("--database-url", default=None, help="default: a temporary SQLite file")
     ap.add_argument("--repeat", type=int, default=5, help="rounds (each to new spacecraft)")
     ap.add_argument("--no-profile", action="store_true", help="skip the in-process step timing")
+    ap.add_argument(
+        "--parse-rounds", type=int, default=0, help="only the parse alone vs pyarrow, K rounds"
+    )
     args = ap.parse_args()
 
     t = time.perf_counter()
@@ -197,6 +227,9 @@ def main() -> int:
         f"generated {args.rows:,} rows, {len(body) / 1e6:.1f} MB CSV "
         f"in {time.perf_counter() - t:.1f} s"
     )
+    if args.parse_rounds:
+        _parse_rounds(body, parquet, args.parse_rounds)
+        return 0
 
     with tempfile.TemporaryDirectory(prefix="magbias-bench-") as tmp:
         url = args.database_url or f"sqlite:///{Path(tmp) / 'bench.db'}"
