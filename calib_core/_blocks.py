@@ -46,6 +46,25 @@ class Blocks:
         c = self.count.reshape((-1,) + (1,) * (s.ndim - 1))
         return np.asarray(s / c, dtype=np.float64)
 
+    def take(self, keep: BoolArray, t_unix: FloatArray) -> Blocks:
+        """The blocks ``keep`` (K,) with their samples only; ``t_unix`` (N,), the sample
+        times, gives the first and last sample times of what is kept."""
+        index = self.index[np.repeat(keep, self.count)]
+        count = self.count[keep]
+        starts = (np.cumsum(count) - count).astype(np.intp)
+        return Blocks(
+            index=index,
+            starts=starts,
+            count=count,
+            t_unix=self.t_unix[keep],
+            mode=self.mode[keep],
+            stretch=self.stretch[keep],
+            block_s=self.block_s,
+            sample_step_s=self.sample_step_s,
+            first_unix=float(t_unix[index[0]]) if index.size else float("nan"),
+            last_unix=float(t_unix[index[-1]]) if index.size else float("nan"),
+        )
+
 
 def make_blocks(
     t_unix: FloatArray, mode: NDArray[np.str_], candidate: BoolArray, max_rate_Hz: float
@@ -97,6 +116,21 @@ def make_blocks(
         first_unix=float(t[0]),
         last_unix=float(t[-1]),
     )
+
+
+def block_rate(values: FloatArray, blocks: Blocks) -> FloatArray:
+    """(K, 3) time derivative of block means (per second): central differences between
+    neighbouring blocks of the same mode at most ``max(2 block, 3 sample steps)`` apart,
+    one-sided where only one neighbour is, 0 for an isolated block."""
+    K = len(blocks)
+    k = np.arange(K)
+    near = max(2.0 * blocks.block_s, 3.0 * blocks.sample_step_s)
+    same = (blocks.mode[1:] == blocks.mode[:-1]) & (np.diff(blocks.t_unix) <= near)
+    prev = np.where(np.r_[False, same], k - 1, k)
+    nxt = np.where(np.r_[same, False], k + 1, k)
+    dt = blocks.t_unix[nxt] - blocks.t_unix[prev]
+    rate = (values[nxt] - values[prev]) / np.where(dt > 0, dt, 1.0)[:, None]
+    return np.asarray(np.where((dt > 0)[:, None], rate, 0.0), dtype=np.float64)
 
 
 def orbit_period_s(r_km: FloatArray, v_km_s: FloatArray, index: IntArray) -> float:

@@ -193,6 +193,7 @@ class Fit:
     residual_rms_nT: float | None
     diagnostics: dict[str, Any]
     failure: str | None = None  # the fit itself failed (e.g. no convergence): nothing valid
+    reference_max_nT: float | None = None  # largest |B_IGRF| of the blocks (scale validity)
 
 
 #: a term of D this many sigmas from zero means a bias-only model is inadequate

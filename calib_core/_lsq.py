@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 
 from ._arrays import FloatArray
 
@@ -52,6 +53,33 @@ def solve_with_prior(
     gain = cov @ Gw.T
     x = gain @ y + cov @ (x0 / ps**2)
     return LsqSolution(x=x, cov=cov, gain=gain)
+
+
+def solve_x(
+    G: FloatArray,
+    y: FloatArray,
+    weights: FloatArray,
+    prior_sigma: float | FloatArray,
+    prior_mean: FloatArray | None = None,
+) -> FloatArray:
+    """The solution of :func:`solve_with_prior` alone (no covariance, no gain matrix): the
+    normal equations with the prior, solved by Cholesky factorisation."""
+    G = np.asarray(G, dtype=np.float64)
+    p = G.shape[1]
+    w = np.asarray(weights, dtype=np.float64)
+    ps2 = np.broadcast_to(np.asarray(prior_sigma, dtype=np.float64), (p,)) ** 2
+    Gw = G * w[:, None]
+    info = G.T @ Gw
+    info[np.diag_indices(p)] += 1.0 / ps2
+    rhs = Gw.T @ np.asarray(y, dtype=np.float64)
+    if prior_mean is not None:
+        rhs += np.asarray(prior_mean, dtype=np.float64) / ps2
+    try:
+        c = scipy.linalg.cho_factor(info, check_finite=False)
+        x = scipy.linalg.cho_solve(c, rhs, check_finite=False)
+    except np.linalg.LinAlgError:
+        x = np.linalg.solve(info, rhs)
+    return np.asarray(x, dtype=np.float64)
 
 
 def rotate_covariance(cov: FloatArray, R: FloatArray) -> FloatArray:

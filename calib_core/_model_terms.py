@@ -12,6 +12,7 @@ covariance (docs/methods.md, "The full sensor model").
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from math import comb
 from typing import Any
@@ -58,6 +59,10 @@ class Terms:
     h_dev_max: FloatArray  # (m,) largest |h - h_ref| of the block means
     fitted: BoolArray  # (m,) enough variation to be fitted
     u: FloatArray  # (K, m) normalised regressors (0 where not fitted)
+
+    def at_degree(self, degree: int) -> Terms:
+        """The same basis with drift terms up to ``degree``."""
+        return dataclasses.replace(self, degree=int(degree))
 
     @property
     def basis(self) -> FloatArray:
@@ -195,12 +200,16 @@ def regressors_report(ctx: Context, fit: Fit, terms: Terms, usable: bool) -> dic
 
 def scale_report(ctx: Context, fit: Fit, usable: bool) -> dict[str, Any] | None:
     """``scale`` result field: D with sigma; a term is valid when sigma_D * max|B_ref| is at
-    most ``max_sigma_nT`` (its effect on the corrected field is then known to that)."""
+    most ``max_sigma_nT`` (its effect on the corrected field is then known to that); max|B_ref|
+    over the fit's block means (``fit.reference_max_nT``), else over the samples."""
     lay, cv = fit.layout, fit.covariance
     if not lay.full:
         return None
     sig = d_sigma_matrix(cv.cov[lay.d, lay.d])
-    b_max = float(np.nanmax(ctx.b_ref_norm_nT)) if ctx.n else 0.0
+    if fit.reference_max_nT is not None:
+        b_max = fit.reference_max_nT
+    else:
+        b_max = float(np.nanmax(ctx.b_ref_norm_nT)) if ctx.n else 0.0
     valid = (sig * b_max <= ctx.config.max_sigma_nT) & usable
     return {
         "matrix": d_matrix(fit.x[lay.d]).tolist(),

@@ -34,12 +34,11 @@ def ring_current_axis_teme(t_unix: FloatArray, epoch_unix: float) -> FloatArray:
     return np.asarray(ecef_to_teme(axis, t_unix), dtype=np.float64).reshape(-1, 3)
 
 
-def ring_current_axis_by_sample(blocks: Blocks, n: int) -> FloatArray:
-    """(n, 3) dipole axis (TEME) for each of n samples: that of its block's mean time (0 outside
-    any block), at the epoch of the data's mid-time. In a 5 s block the axis turns by < 0.004 deg,
-    so a block mean of a product with it changes by < 1e-3 nT."""
-    out = np.zeros((n, 3))
-    if len(blocks):
-        epoch = 0.5 * (blocks.first_unix + blocks.last_unix)
-        out[blocks.index] = np.repeat(ring_current_axis_teme(blocks.t_unix, epoch), blocks.count, 0)
-    return out
+def ring_current_axis_by_block(blocks: Blocks) -> FloatArray:
+    """(K, 3) dipole axis (TEME) at each block's mean time, at the epoch of the data's mid-time,
+    taken for every sample of the block: in a 5 s block the axis turns by < 0.004 deg, so a block
+    mean of a product with it changes by < 1e-3 nT."""
+    if len(blocks) == 0:
+        return np.zeros((0, 3))
+    epoch = 0.5 * (blocks.first_unix + blocks.last_unix)
+    return ring_current_axis_teme(blocks.t_unix, epoch)

@@ -22,12 +22,12 @@ from numpy.typing import NDArray
 
 from ._arrays import BoolArray, FloatArray
 from ._assemble import assemble_result
-from ._blocks import Blocks, cluster_ids, make_blocks, orbit_period_s
+from ._blocks import Blocks, block_rate, cluster_ids, make_blocks, orbit_period_s
 from ._companion import Fit, Layout, d_matrix, empty_fit, robust_keep, with_model_check
 from ._covariance import batch_covariance, prior_scale_for
-from ._lsq import solve_with_prior
-from ._model_terms import bias_design, degree_test, make_terms, resolved_degree
-from ._ring_current import ring_current_axis_by_sample
+from ._lsq import solve_x
+from ._model_terms import Terms, bias_design, degree_test, make_terms, resolved_degree
+from ._ring_current import ring_current_axis_by_block
 from .context import Context, EstimationInputError
 from .frames import matvec
 from .result import EstimateResult
@@ -90,6 +90,47 @@ def _design(R: FloatArray, Rd: FloatArray | None, cols: _Cols, layout: Layout) -
     return G.reshape(3 * K, layout.p)
 
 
+@dataclass(frozen=True)
+class _Reduced:
+    """The degree-independent reduction of the data: block means (:func:`_reduce`)."""
+
+    blocks: Blocks
+    terms: Terms  # drift and regressor basis at degree 0
+    period_s: float
+    B: FloatArray  # (K, 3) measured field, magnetometer frame, nT
+    R: FloatArray  # (K, 3) mount^T A B_IGRF, nT
+    Rd: FloatArray | None  # (K, 3) mount^T A d (ring-current axis)
+    rdot: FloatArray | None  # (K, 3) dR/dt, nT/s (time shift)
+    reference_max_nT: float  # largest block mean |B_IGRF|
+
+
+def _reduce(ctx: Context) -> _Reduced:
+    """Blocks of the usable samples with attitude and their means; the reference field, its
+    rotation and the ring-current axis at the block rate (:meth:`Context.block_reference`)."""
+    ac = ctx.config.attitude_ls
+    candidate = ctx.usable & ctx.attitude_known
+    blocks = make_blocks(ctx.t, ctx.tm.mode, candidate, ac.max_rate_Hz)
+    ref = ctx.block_reference(blocks, attitude=True)
+    if not bool(np.all(ref.ok)):  # a reference that is not finite: leave those blocks out
+        keep = ref.ok
+        blocks, ref = blocks.take(keep, ctx.t), ref.take(keep)
+    assert ref.rows is not None and ref.b_body_nT is not None
+    R = ref.b_body_nT @ ctx.mount  # v_mag = mount^T v_body
+    Rd = None
+    if ac.external_field == "ring_current":
+        Rd = matvec(ref.rows, ring_current_axis_by_block(blocks)) @ ctx.mount
+    return _Reduced(
+        blocks=blocks,
+        terms=make_terms(ctx, blocks, 0),
+        period_s=orbit_period_s(ctx.r_km, ctx.v_km_s, blocks.index),
+        B=blocks.mean(ctx.tm.b_nT),
+        R=R,
+        Rd=Rd,
+        rdot=block_rate(R, blocks) if ac.time_shift else None,
+        reference_max_nT=float(np.sqrt(np.max(ref.h2_nT2))) if len(blocks) else 0.0,
+    )
+
+
 def estimate_attitude_ls(ctx: Context) -> EstimateResult:
     """Run ``attitude_ls`` on prepared telemetry (see the module docstring)."""
     if not ctx.tm.has_quaternions:
@@ -98,15 +139,18 @@ def estimate_attitude_ls(ctx: Context) -> EstimateResult:
         )
     cfg = ctx.config
     ac = cfg.attitude_ls
-    R_all = ctx.b_ref_mag_nT
-    candidate = ctx.usable & ctx.attitude_known & np.isfinite(R_all).all(axis=1)
-    blocks = make_blocks(ctx.t, ctx.tm.mode, candidate, ac.max_rate_Hz)
-    external = ac.external_field == "ring_current"
-    terms = make_terms(ctx, blocks, resolved_degree(cfg, "attitude_ls"))
+    red = ctx.memo(("attitude_ls", ctx.config_key("attitude_ls")), lambda: _reduce(ctx))
+    blocks, period = red.blocks, red.period_s
+    terms = red.terms.at_degree(resolved_degree(cfg, "attitude_ls"))
     layout = Layout.for_blocks(
-        blocks, cfg.per_mode, ac.full, external, terms.degree, len(terms.names), ac.time_shift
+        blocks,
+        cfg.per_mode,
+        ac.full,
+        red.Rd is not None,
+        terms.degree,
+        len(terms.names),
+        ac.time_shift,
     )
-    period = orbit_period_s(ctx.r_km, ctx.v_km_s, blocks.index)
     if len(blocks) < 2:
         prior = layout.prior_sigma(cfg.bias_prior_nT)
         reason = "no usable samples (finite, with ephemeris and attitude, magnetorquer off)"
@@ -115,39 +159,18 @@ def estimate_attitude_ls(ctx: Context) -> EstimateResult:
 
     noise = ctx.noise_nT
     white2 = noise**2 if np.all(np.isfinite(noise)) else np.zeros(3)
-    B = blocks.mean(ctx.tm.b_nT)
-    R = blocks.mean(R_all)
-    Rd = None
-    if external:
-        axis = ring_current_axis_by_sample(blocks, ctx.n)
-        # mount^T A d; the mount is constant, so it is applied to the block means
-        Rd = blocks.mean(matvec(ctx.attitude_rows, axis)) @ ctx.mount
-    rdot = block_rate(R, blocks) if ac.time_shift else None
+    B, R, Rd, rdot = red.B, red.R, red.Rd, red.rdot
     cols = _Cols(group=layout.group_of(blocks.mode), basis=terms.basis, rdot=rdot)
     fit = _fit(blocks, B, R, Rd, white2, period, layout, ctx, cols)
     if not layout.full:
         check = layout.with_full(rotation=True)  # scale, non-orthogonality and misalignment
         fit = with_model_check(fit, _fit(blocks, B, R, Rd, white2, period, check, ctx, cols))
     fit.diagnostics["degree_test"] = degree_test(fit, terms)
+    fit.reference_max_nT = red.reference_max_nT
     if rdot is not None:
         fit.diagnostics["field_rate_rms_nT_s"] = float(np.sqrt(np.mean(rdot**2)))
     rate_max = float(np.max(np.linalg.norm(rdot, axis=1))) if rdot is not None else 0.0
     return assemble_result(ctx, fit, terms, rate_max)
-
-
-def block_rate(values: FloatArray, blocks: Blocks) -> FloatArray:
-    """(K, 3) time derivative of block means (per second): central differences between
-    neighbouring blocks of the same mode at most ``max(2 block, 3 sample steps)`` apart,
-    one-sided where only one neighbour is, 0 for an isolated block."""
-    K = len(blocks)
-    k = np.arange(K)
-    near = max(2.0 * blocks.block_s, 3.0 * blocks.sample_step_s)
-    same = (blocks.mode[1:] == blocks.mode[:-1]) & (np.diff(blocks.t_unix) <= near)
-    prev = np.where(np.r_[False, same], k - 1, k)
-    nxt = np.where(np.r_[same, False], k + 1, k)
-    dt = blocks.t_unix[nxt] - blocks.t_unix[prev]
-    rate = (values[nxt] - values[prev]) / np.where(dt > 0, dt, 1.0)[:, None]
-    return np.asarray(np.where((dt > 0)[:, None], rate, 0.0), dtype=np.float64)
 
 
 @dataclass
@@ -185,7 +208,7 @@ def _irls(
         var = s2[None, :] + white_block
         w = (1.0 / var) * keep[:, None]
         q_before = float(x[layout.q]) if bilinear else 0.0
-        x = solve_with_prior(G, y, w.reshape(-1), prior).x
+        x = solve_x(G, y, w.reshape(-1), prior)
         r = (y - G @ x).reshape(K, 3)
         s2 = _correlated_variance(r[keep], white_block[keep], layout.p)
         new_keep = robust_keep(r / np.sqrt(s2[None, :] + white_block), clip)

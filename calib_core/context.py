@@ -7,21 +7,28 @@ Everything is computed once per estimation, vectorised over all samples, and cac
 - attitude (rows = body axes in ECI, ``v_body = rows @ v_eci``) from the measured quaternions
   when present, else the nominal attitude of each sample's mode (EP: LVLH; SP: docs/methods.md);
 - the IGRF-14 field in ECI, evaluated on a decimated grid (<= 10 s spacing) and interpolated
-  with a cubic spline per contiguous stretch: the field seen from LEO varies on the scale of
-  minutes, so at 10 s spacing the interpolation error is below 0.01 nT while a day of 10 Hz data
-  needs 100x fewer field syntheses.
+  with a cubic spline per contiguous stretch (:mod:`calib_core._block_reference`): the field seen
+  from LEO varies on the scale of minutes, so at 10 s spacing the interpolation error is below
+  0.01 nT while a day of 10 Hz data needs 100x fewer field syntheses. The companion estimators
+  evaluate the splines at their block means only (:meth:`Context.block_reference`).
+
+Degree-independent reductions (block means, windows) are kept in :meth:`Context.memo`, shared by
+the contexts :meth:`Context.with_config` makes, so ``poly_degree: "auto"`` reduces the data once.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import json
+from collections.abc import Callable, Sequence
 from functools import cached_property
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.interpolate import CubicSpline
 
 from ._arrays import BoolArray, FloatArray
+from ._block_reference import BlockReference, IgrfSplines, block_reference, igrf_splines
+from ._blocks import Blocks
 from ._ephemeris_sources import ephemeris_states, source_spans
 from ._oem_model import Oem
 from .config import EstimationConfig
@@ -37,8 +44,7 @@ from .sun import sun_unit_teme
 from .telemetry import Telemetry
 from .tle import Tle
 
-#: spacing of the IGRF evaluation grid (s)
-IGRF_GRID_STEP_S = 10.0
+_T = TypeVar("_T")
 #: the noise estimate uses at most this many blocks of this many consecutive samples
 _NOISE_BLOCKS, _NOISE_BLOCK = 8, 8192
 #: modes with a nominal attitude (docs/methods.md)
@@ -69,6 +75,8 @@ class Context:
         self.indices = indices
         self.mount = config.mount_matrix
         self.t: FloatArray = tm.time_unix
+        #: degree-independent reductions (:meth:`memo`), shared with :meth:`with_config` copies
+        self._memo: dict[tuple[Any, ...], Any] = {}
         if not tm.has_ephemeris and not self.tles and not self.oems:
             raise EstimationInputError(
                 "no ephemeris: give the spacecraft a TLE or an OEM, or upload passes with "
@@ -94,10 +102,24 @@ class Context:
         "sp_rows",
         "attitude_rows",
         "attitude_known",
+        "igrf_field",
         "b_ref_eci_nT",
         "b_ref_body_nT",
         "b_ref_norm_nT",
     )
+
+    def memo(self, key: tuple[Any, ...], build: Callable[[], _T]) -> _T:
+        """``build()``, computed once per ``key`` for these samples: for reductions that do not
+        depend on the polynomial degree (``key`` names everything else they depend on, e.g.
+        with :meth:`config_key`). Shared by the contexts :meth:`with_config` makes."""
+        if key not in self._memo:
+            self._memo[key] = build()
+        return self._memo[key]  # type: ignore[no-any-return]
+
+    def config_key(self, method: str) -> str:
+        """The configuration of ``method`` without its polynomial degree (a :meth:`memo` key)."""
+        cfg = self.config.with_degree(method, 0).with_method(method)
+        return json.dumps(cfg.to_dict(), sort_keys=True)
 
     def adopt_geometry(self, other: Context) -> None:
         """Keep the configuration-independent geometry that ``other`` (made by
@@ -127,7 +149,15 @@ class Context:
 
     def subset(self, index: NDArray[np.intp]) -> Context:
         """A context for some of the samples (sorted indices), sharing the geometry computed
-        so far (sliced) and the measured white noise of the whole data."""
+        so far (sliced) and the measured white noise of the whole data. A contiguous range is
+        made once (:meth:`memo`): the split-half check of every degree reuses its reductions."""
+        contiguous = index.size > 0 and int(index[-1]) - int(index[0]) + 1 == index.size
+        if not contiguous:
+            return self._subset(index)
+        key = ("subset", int(index[0]), int(index.size))
+        return self.memo(key, lambda: self._subset(index)).with_config(self.config)
+
+    def _subset(self, index: NDArray[np.intp]) -> Context:
         other = Context(self.tm.select(index), self.tles, self.config, self.indices, oems=self.oems)
         other.mount = self.mount
         cached = self.__dict__
@@ -139,6 +169,8 @@ class Context:
             other.__dict__["_ephemeris"] = (r[index], v[index], ok[index], src[index], labels)
         if "noise_nT" in cached:
             other.__dict__["noise_nT"] = cached["noise_nT"]
+        if "igrf_field" in cached:  # splines of time: valid for any of the samples
+            other.__dict__["igrf_field"] = cached["igrf_field"]
         if "selection" in cached:
             whole: Selection = cached["selection"]
             other.__dict__["selection"] = Selection(keep=whole.keep[index], report=whole.report)
@@ -161,11 +193,12 @@ class Context:
     ) -> tuple[FloatArray, FloatArray, BoolArray, NDArray[np.intp], list[str]]:
         return ephemeris_states(self.tm, self.tles, self.oems)
 
-    @property
+    @cached_property
     def ephemeris_kinds(self) -> str:
         """The kinds of ephemeris used, joined by '+' (``telemetry``, ``oem``, ``tle``, ...)."""
         _, _, _, src, labels = self._ephemeris
-        used = [labels[int(i)].split(":", 1)[0] for i in np.unique(src[src >= 0])]
+        seen = np.flatnonzero(np.bincount(src[src >= 0], minlength=len(labels)))
+        used = [labels[int(i)].split(":", 1)[0] for i in seen]
         return "+".join(dict.fromkeys(used)) or "none"
 
     @property
@@ -297,17 +330,29 @@ class Context:
         return np.asarray(1.4826 * mad / np.sqrt(20.0), dtype=np.float64)
 
     @cached_property
+    def igrf_field(self) -> IgrfSplines:
+        """IGRF-14 (ECI) along the ephemeris of the samples with one, as splines of time."""
+        idx = np.flatnonzero(self.ephemeris_ok)
+        return _igrf_splines(self.t[idx], self.r_km[idx])
+
+    @cached_property
     def b_ref_eci_nT(self) -> FloatArray:
         """IGRF-14 at each sample's position, ECI (TEME) components, nT (NaN where no ephemeris)."""
         out = np.full((self.n, 3), np.nan)
-        ok = self.ephemeris_ok
-        idx = np.flatnonzero(ok)
+        idx = np.flatnonzero(self.ephemeris_ok)
         if idx.size == 0:
             return out
-        t = self.t[idx]
-        r = self.r_km[idx]
-        out[idx] = _igrf_interpolated(t, r)
+        out[idx] = self.igrf_field.values(self.t[idx], self.r_km[idx])
         return out
+
+    def block_reference(self, blocks: Blocks, attitude: bool) -> BlockReference:
+        """Block means of IGRF-14 (ECI), of its square and, with ``attitude`` (quaternions),
+        of the rotation and the field in the body frame (:mod:`calib_core._block_reference`).
+        The blocks' samples must have an ephemeris."""
+        q = self.tm.quat_wxyz if attitude else None
+        if attitude and q is None:
+            raise ValueError("block_reference with attitude needs quaternions")
+        return block_reference(blocks, self.t, self.r_km, self.igrf_field, q)
 
     @cached_property
     def b_ref_body_nT(self) -> FloatArray:
@@ -352,38 +397,14 @@ class Context:
         return np.asarray(np.linalg.norm(self.b_ref_eci_nT, axis=1), dtype=np.float64)
 
 
+def _igrf_splines(t: FloatArray, r_km: FloatArray) -> IgrfSplines:
+    """IGRF-14 along (t, r) as splines (one synthesis of the <= 10 s grid)."""
+    return igrf_splines(t, r_km)
+
+
 def _igrf_interpolated(t: FloatArray, r_km: FloatArray) -> FloatArray:
     """IGRF at (t, r) via a <= 10 s grid and cubic splines per contiguous stretch."""
-    n = t.size
-    if n < 64:
-        return igrf_teme(r_km, t)
-    dt = np.diff(t)
-    median_dt = float(np.median(dt))
-    if median_dt >= IGRF_GRID_STEP_S / 2:
-        return igrf_teme(r_km, t)
-    # stretches split where the sampling has a gap of more than the grid step
-    breaks = np.flatnonzero(dt > IGRF_GRID_STEP_S) + 1
-    starts = np.concatenate([[0], breaks])
-    ends = np.concatenate([breaks, [n]])
-    # choose grid samples: first sample of each grid cell in each stretch, plus stretch ends
-    cell = np.floor((t - t[0]) / IGRF_GRID_STEP_S).astype(np.int64)
-    pick = np.zeros(n, dtype=bool)
-    pick[0] = True
-    pick[1:] = cell[1:] != cell[:-1]
-    pick[starts] = True
-    pick[ends - 1] = True
-    gidx = np.flatnonzero(pick)
-    b_grid = igrf_teme(r_km[gidx], t[gidx])
-    out = np.empty((n, 3))
-    for a, b in zip(starts, ends, strict=True):
-        sel = gidx[(gidx >= a) & (gidx < b)]
-        if sel.size < 4:
-            out[a:b] = igrf_teme(r_km[a:b], t[a:b])
-            continue
-        gpos = np.searchsorted(gidx, sel)
-        spline = CubicSpline(t[sel], b_grid[gpos], axis=0)
-        out[a:b] = spline(t[a:b])
-    return out
+    return igrf_splines(t, r_km).values(t, r_km)
 
 
 def reference_field_mag_nT(

@@ -11,6 +11,7 @@ geometric residual and the field-proportional error: docs/methods_derivations.md
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -454,9 +455,13 @@ def estimate_orbit_geometry(ctx: Context) -> EstimateResult:
     igrf = og.reference_mean == "igrf"
     gains = og.gain_table
     degree = resolved_degree(cfg, "orbit_geometry")
-    windows = find_windows(ctx)
-    rows = rows_from(windows, gains)
-    rows.e, fp_diag = _field_proportional(ctx, windows, rows, degree)
+    # windows, rows and the field-proportional fit (degree <= 1) are made once for all degrees
+    key = ("orbit_geometry", ctx.config_key("orbit_geometry"))
+    windows = ctx.memo((*key, "windows"), lambda: find_windows(ctx))
+    rows0 = ctx.memo((*key, "rows"), lambda: rows_from(windows, gains))
+    fp = (*key, max(degree, 1))
+    e, fp_diag = ctx.memo(fp, lambda: _field_proportional(ctx, windows, rows0, degree))
+    rows = dataclasses.replace(rows0, e=e)
 
     used_windows = [w for i, w in enumerate(windows) if np.any(rows.window == i)]
     if used_windows:

@@ -26,9 +26,16 @@ from ._assemble import assemble_result
 from ._blocks import Blocks, cluster_ids, make_blocks, orbit_period_s
 from ._companion import Fit, Layout, d_matrix, empty_fit, robust_keep, with_model_check
 from ._covariance import batch_covariance, prior_scale_for
-from ._lsq import solve_with_prior
-from ._model_terms import bias_at_blocks, bias_design, degree_test, make_terms, resolved_degree
-from ._ring_current import RING_CURRENT_PRIOR_NT, ring_current_axis_by_sample
+from ._lsq import solve_x
+from ._model_terms import (
+    Terms,
+    bias_at_blocks,
+    bias_design,
+    degree_test,
+    make_terms,
+    resolved_degree,
+)
+from ._ring_current import RING_CURRENT_PRIOR_NT, ring_current_axis_by_block
 from .context import Context
 from .result import EstimateResult
 
@@ -92,11 +99,11 @@ def _linear_step(
     G = np.concatenate(cols, axis=1)
     Gc = _centre(G, group, w, k)
     zc = _centre(z, group, w, k)
-    sol = solve_with_prior(Gc, zc, w, np.concatenate(prior))
+    sol_x = solve_x(Gc, zc, w, np.concatenate(prior))
     x = np.zeros(layout.p)
-    c = sol.x[:nb].reshape(-1, 3)
+    c = sol_x[:nb].reshape(-1, 3)
     if layout.full:
-        E = d_matrix(sol.x[nb : nb + 6])
+        E = d_matrix(sol_x[nb : nb + 6])
         evals, evecs = np.linalg.eigh(np.eye(3) + E)
         if np.all(evals > 0.25):
             inv_sqrt = (evecs / np.sqrt(evals)) @ evecs.T  # (I + E)^-1/2 = I + D
@@ -105,7 +112,7 @@ def _linear_step(
             c = c @ (inv_sqrt @ inv_sqrt).T  # b = (I + E)^-1 c
     x[:nb] = c.reshape(-1)
     if layout.external:
-        x[layout.q] = sol.x[-1]
+        x[layout.q] = sol_x[-1]
     return x
 
 
@@ -176,19 +183,50 @@ class _Data:
     basis: FloatArray  # (K, c) drift and regressor basis (:class:`calib_core._model_terms.Terms`)
 
 
+@dataclass(frozen=True)
+class _Reduced:
+    """The degree-independent reduction of the data: block means (:func:`_reduce`)."""
+
+    blocks: Blocks
+    terms: Terms  # drift and regressor basis at degree 0
+    period_s: float
+    B: FloatArray  # (K, 3) measured field, magnetometer frame, nT
+    H2: FloatArray  # (K,) mean |B_IGRF|^2, nT^2
+    Hd: FloatArray | None  # (K,) mean B_IGRF . d, nT
+
+
+def _reduce(ctx: Context) -> _Reduced:
+    """Blocks of the usable samples and their means; the reference field at the block rate
+    (:meth:`Context.block_reference`)."""
+    tc = ctx.config.twostep
+    blocks = make_blocks(ctx.t, ctx.tm.mode, ctx.usable, tc.max_rate_Hz)
+    ref = ctx.block_reference(blocks, attitude=False)
+    if not bool(np.all(ref.ok)):  # a reference that is not finite: leave those blocks out
+        keep = ref.ok
+        blocks, ref = blocks.take(keep, ctx.t), ref.take(keep)
+    Hd = None
+    if tc.external_field == "ring_current":
+        Hd = np.einsum("ki,ki->k", ref.b_eci_nT, ring_current_axis_by_block(blocks))
+    return _Reduced(
+        blocks=blocks,
+        terms=make_terms(ctx, blocks, 0),
+        period_s=orbit_period_s(ctx.r_km, ctx.v_km_s, blocks.index),
+        B=blocks.mean(ctx.tm.b_nT),
+        H2=ref.h2_nT2,
+        Hd=Hd,
+    )
+
+
 def estimate_twostep(ctx: Context) -> EstimateResult:
     """Run ``twostep`` on prepared telemetry (see the module docstring)."""
     cfg = ctx.config
     tc = cfg.twostep
-    ref = ctx.b_ref_norm_nT
-    candidate = ctx.usable & np.isfinite(ref)
-    blocks = make_blocks(ctx.t, ctx.tm.mode, candidate, tc.max_rate_Hz)
-    external = tc.external_field == "ring_current"
-    terms = make_terms(ctx, blocks, resolved_degree(cfg, "twostep"))
+    red = ctx.memo(("twostep", ctx.config_key("twostep")), lambda: _reduce(ctx))
+    blocks, period = red.blocks, red.period_s
+    terms = red.terms.at_degree(resolved_degree(cfg, "twostep"))
     layout = Layout.for_blocks(
-        blocks, cfg.per_mode, tc.full, external, terms.degree, len(terms.names)
+        blocks, cfg.per_mode, tc.full, red.Hd is not None, terms.degree, len(terms.names)
     )
-    period = orbit_period_s(ctx.r_km, ctx.v_km_s, blocks.index)
     if len(blocks) < 2:
         prior = layout.prior_sigma(cfg.bias_prior_nT)
         reason = "no usable samples (finite, with ephemeris, magnetorquer off)"
@@ -198,26 +236,22 @@ def estimate_twostep(ctx: Context) -> EstimateResult:
     noise = ctx.noise_nT
     white2 = float(np.mean(noise**2)) if np.all(np.isfinite(noise)) else 0.0
     white_block = white2 / blocks.count
-    H2 = blocks.mean(ref * ref)
-    Hd = None
-    if external:
-        axis = ring_current_axis_by_sample(blocks, ctx.n)
-        Hd = blocks.mean(np.einsum("ni,ni->n", ctx.b_ref_eci_nT, axis))
     data = _Data(
         blocks=blocks,
-        B=blocks.mean(ctx.tm.b_nT),
-        H2=H2,
-        target=H2 + 3.0 * white_block,  # E|B_mean - b|^2 includes the noise variance trace
+        B=red.B,
+        H2=red.H2,
+        target=red.H2 + 3.0 * white_block,  # E|B_mean - b|^2 includes the noise variance trace
         white_block=white_block,
         white2=white2,
         period_s=period,
-        Hd=Hd,
+        Hd=red.Hd,
         basis=terms.basis,
     )
     fit = _fit(data, layout, ctx)
     if not layout.full:
         fit = with_model_check(fit, _fit(data, layout.with_full(), ctx))
     fit.diagnostics["degree_test"] = degree_test(fit, terms)
+    fit.reference_max_nT = float(np.sqrt(np.max(red.H2)))
     return assemble_result(ctx, fit, terms)
 
 
@@ -240,7 +274,7 @@ def _gauss_newton(
         new_keep = robust_keep(r / np.sqrt(var), clip)
         w = new_keep / var
         scale = float(np.sum(w * r * r) / max(int(new_keep.sum()) - layout.p, 1))
-        step = solve_with_prior(J, r, w / (scale if scale > 0 else 1.0), prior, prior_mean=-x).x
+        step = solve_x(J, r, w / (scale if scale > 0 else 1.0), prior, prior_mean=-x)
         x = x + step
         small_b = float(np.max(np.abs(step[: layout.n_bias_terms]))) < _GN_TOL_NT
         small_d = not layout.full or float(np.max(np.abs(step[layout.d]))) < 1e-9

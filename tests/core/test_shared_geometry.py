@@ -34,7 +34,7 @@ def test_estimate_all_shares_one_geometry(per_mode: bool, monkeypatch: pytest.Mo
     tm = dataclasses.replace(sim.telemetry, r_km=None, v_km_s=None)  # SGP4 from the TLE
     cfg = EstimationConfig.from_dict({"estimation": {"per_mode": per_mode}})
     calls = {"propagate": 0, "igrf": 0}
-    real_propagate, real_igrf = context_mod.ephemeris_states, context_mod._igrf_interpolated
+    real_propagate, real_igrf = context_mod.ephemeris_states, context_mod._igrf_splines
 
     def propagate(*a: Any, **k: Any) -> Any:
         calls["propagate"] += 1
@@ -45,7 +45,7 @@ def test_estimate_all_shares_one_geometry(per_mode: bool, monkeypatch: pytest.Mo
         return real_igrf(*a, **k)
 
     monkeypatch.setattr(context_mod, "ephemeris_states", propagate)
-    monkeypatch.setattr(context_mod, "_igrf_interpolated", igrf)
+    monkeypatch.setattr(context_mod, "_igrf_splines", igrf)
     comp = estimate_all(tm, [sim.tle], cfg)
     assert set(comp.results) == {"orbit_geometry", "twostep", "attitude_ls"}
     assert calls == {"propagate": 1, "igrf": 1}
