@@ -159,13 +159,17 @@ def mean_rows_eci_to_body(q_wxyz: FloatArray, blocks: Blocks) -> FloatArray:
     """(K, 3, 3) exact block means of the ECI -> body rotation of the quaternions (N, 4) (the
     transpose of :func:`calib_core.frames.quat_to_rows_body_to_eci`): block means of the
     quaternion products, then the rotation's formula, which is linear in them."""
-    q = q_wxyz[blocks.index]
-    q = q / np.linalg.norm(q, axis=1, keepdims=True)
-    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    prods = np.stack([x * x, y * y, z * z, x * y, x * z, y * z, w * x, w * y, w * z], axis=1)
-    m = np.add.reduceat(prods, blocks.starts, axis=0) / blocks.count[:, None]
-    xx, yy, zz, xy, xz, yz, wx, wy, wz = m.T
-    out = np.empty((m.shape[0], 3, 3))
+    w, x, y, z = (q_wxyz[:, i][blocks.index] for i in range(4))
+    inv = 1.0 / (w * w + x * x + y * y + z * z)  # normalisation, as for each sample's rotation
+    prods = np.empty((9, w.size))
+    for row, (a, b) in enumerate(
+        ((x, x), (y, y), (z, z), (x, y), (x, z), (y, z), (w, x), (w, y), (w, z))
+    ):
+        np.multiply(a, b, out=prods[row])
+        prods[row] *= inv
+    m = np.add.reduceat(prods, blocks.starts, axis=1) / blocks.count[None, :]
+    xx, yy, zz, xy, xz, yz, wx, wy, wz = m
+    out = np.empty((m.shape[1], 3, 3))
     # rows of body -> ECI transposed: out[k, i, j] = R_b2e[k, j, i]
     out[:, 0, 0] = 1.0 - 2.0 * (yy + zz)
     out[:, 1, 0] = 2.0 * (xy - wz)

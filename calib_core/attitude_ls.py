@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from ._arrays import BoolArray, FloatArray
 from ._assemble import assemble_result
-from ._blocks import Blocks, block_rate, cluster_ids, make_blocks, orbit_period_s
+from ._blocks import Blocks, block_rate, cluster_ids, orbit_period_s
 from ._companion import Fit, Layout, d_matrix, empty_fit, robust_keep, with_model_check
 from ._covariance import batch_covariance, prior_scale_for
 from ._lsq import solve_x
@@ -61,9 +61,18 @@ def _design(R: FloatArray, Rd: FloatArray | None, cols: _Cols, layout: Layout) -
     if layout.time_shift:
         assert cols.rdot is not None
         G[:, :, layout.dt] = cols.rdot
+    if layout.external:
+        assert Rd is not None
+        G[:, :, layout.q] = Rd
+    _set_reference_columns(G, R, layout)
+    return G.reshape(3 * K, layout.p)
+
+
+def _set_reference_columns(G: FloatArray, R: FloatArray, layout: Layout) -> None:
+    """Fill the columns of D and omega of ``G`` (K, 3, p) in place from the reference ``R``."""
+    x, y, z = R[:, 0], R[:, 1], R[:, 2]
     if layout.full:
         d0 = layout.d.start
-        x, y, z = R[:, 0], R[:, 1], R[:, 2]
         # D terms (xx, yy, zz, xy, xz, yz): (D R)_x = Dxx x + Dxy y + Dxz z, etc.
         G[:, 0, d0 + 0] = x
         G[:, 0, d0 + 3] = y
@@ -76,7 +85,6 @@ def _design(R: FloatArray, Rd: FloatArray | None, cols: _Cols, layout: Layout) -
         G[:, 2, d0 + 5] = y
     if layout.rotation:
         w0 = layout.omega.start
-        x, y, z = R[:, 0], R[:, 1], R[:, 2]
         # omega x R = (wy z - wz y, wz x - wx z, wx y - wy x)
         G[:, 0, w0 + 1] = z
         G[:, 0, w0 + 2] = -y
@@ -84,10 +92,6 @@ def _design(R: FloatArray, Rd: FloatArray | None, cols: _Cols, layout: Layout) -
         G[:, 1, w0 + 0] = -z
         G[:, 2, w0 + 0] = y
         G[:, 2, w0 + 1] = -x
-    if layout.external:
-        assert Rd is not None
-        G[:, :, layout.q] = Rd
-    return G.reshape(3 * K, layout.p)
 
 
 @dataclass(frozen=True)
@@ -108,8 +112,7 @@ def _reduce(ctx: Context) -> _Reduced:
     """Blocks of the usable samples with attitude and their means; the reference field, its
     rotation and the ring-current axis at the block rate (:meth:`Context.block_reference`)."""
     ac = ctx.config.attitude_ls
-    candidate = ctx.usable & ctx.attitude_known
-    blocks = make_blocks(ctx.t, ctx.tm.mode, candidate, ac.max_rate_Hz)
+    blocks = ctx.companion_blocks(ac.max_rate_Hz, attitude=True)
     ref = ctx.block_reference(blocks, attitude=True)
     if not bool(np.all(ref.ok)):  # a reference that is not finite: leave those blocks out
         keep = ref.ok
@@ -203,6 +206,8 @@ def _irls(
     K = R.shape[0]
     bilinear = layout.full and layout.external
     x, keep, s2, G = start.x, start.keep, start.s2, start.G
+    if bilinear:
+        G = G.copy()  # its D columns are updated in place below
     iterations = 0
     for iterations in range(1, _MAX_ITER + 1):  # noqa: B007
         var = s2[None, :] + white_block
@@ -217,7 +222,7 @@ def _irls(
             assert Rd is not None
             q = float(x[layout.q])
             settled = abs(q - q_before) < _Q_TOL_NT
-            G = _design(R + q * Rd, Rd, cols, layout)
+            _set_reference_columns(G.reshape(K, 3, layout.p), R + q * Rd, layout)
         if np.array_equal(new_keep, keep) and settled:
             break
         keep = new_keep

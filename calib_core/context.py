@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 
 from ._arrays import BoolArray, FloatArray
 from ._block_reference import BlockReference, IgrfSplines, block_reference, igrf_splines
-from ._blocks import Blocks
+from ._blocks import Blocks, make_blocks
 from ._ephemeris_sources import ephemeris_states, source_spans
 from ._oem_model import Oem
 from .config import EstimationConfig
@@ -344,6 +344,18 @@ class Context:
             return out
         out[idx] = self.igrf_field.values(self.t[idx], self.r_km[idx])
         return out
+
+    def companion_blocks(self, max_rate_Hz: float, attitude: bool) -> Blocks:
+        """Block means plan (:func:`calib_core._blocks.make_blocks`) of the usable samples, with
+        an attitude when ``attitude``; made once per rate (``twostep`` and ``attitude_ls``
+        share it when every sample has an attitude)."""
+        attitude = attitude and not bool(np.all(self.attitude_known))
+
+        def build() -> Blocks:
+            candidate = self.usable & self.attitude_known if attitude else self.usable
+            return make_blocks(self.t, self.tm.mode, candidate, max_rate_Hz)
+
+        return self.memo(("blocks", float(max_rate_Hz), attitude), build)
 
     def block_reference(self, blocks: Blocks, attitude: bool) -> BlockReference:
         """Block means of IGRF-14 (ECI), of its square and, with ``attitude`` (quaternions),

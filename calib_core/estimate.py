@@ -45,7 +45,13 @@ def _run(method: str, ctx: Context) -> EstimateResult:
     if ctx.config.degree_for(method) == "auto":
         return _auto_degree(method, ctx)
     run = _runner(method)
-    result = run(ctx)
+    return _checked(method, ctx, run(ctx), run)
+
+
+def _checked(
+    method: str, ctx: Context, result: EstimateResult, run: Callable[[Context], EstimateResult]
+) -> EstimateResult:
+    """The split-half drift check (constant-bias estimators) and the selection report."""
     if method in _CONSTANT_BIAS:
         from ._drift import with_drift_check
 
@@ -59,18 +65,23 @@ def _auto_degree(method: str, ctx: Context) -> EstimateResult:
 
     The test: a Wald F-test that the three degree-(d + 1) coefficients of the degree-(d + 1)
     fit are zero, with that fit's covariance (batch means for the companions, window scatter for
-    orbit_geometry), at significance ``AUTO_ALPHA``; degrees up to ``AUTO_MAX_DEGREE``.
+    orbit_geometry), at significance ``AUTO_ALPHA``; degrees up to ``AUTO_MAX_DEGREE``. Every
+    degree is fitted to the same reduced data (block means or windows, made once:
+    :meth:`Context.memo`); the split-half drift check, which the test does not use, runs for the
+    chosen degree only.
     """
     from ._model_terms import AUTO_ALPHA
 
+    run = _runner(method)
     tested: list[dict[str, Any]] = []
     chosen: int | None = None
-    fits: dict[int, EstimateResult] = {}
+    fits: dict[int, tuple[Context, EstimateResult]] = {}
     for d in range(AUTO_MAX_DEGREE + 1):
-        fits[d] = _run(method, ctx.with_config(ctx.config.with_degree(method, d)))
+        ctx_d = ctx.with_config(ctx.config.with_degree(method, d))
+        fits[d] = (ctx_d, run(ctx_d))
         if d == 0:
             continue
-        test = dict(fits[d].diagnostics.get("degree_test") or {})
+        test = dict(fits[d][1].diagnostics.get("degree_test") or {})
         p_value = test.get("p_value")
         rejected = p_value is not None and p_value < AUTO_ALPHA
         tested.append({"degree": d, **test, "significant": bool(rejected)})
@@ -79,7 +90,7 @@ def _auto_degree(method: str, ctx: Context) -> EstimateResult:
             break
     if chosen is None:
         chosen = AUTO_MAX_DEGREE
-    result = fits[chosen]
+    result = _checked(method, *fits[chosen], run)
     if result.poly is not None:
         result.poly.degree_selection = {
             "chosen": chosen,

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from ._arrays import BoolArray, FloatArray
 from ._assemble import assemble_result
-from ._blocks import Blocks, cluster_ids, make_blocks, orbit_period_s
+from ._blocks import Blocks, cluster_ids, orbit_period_s
 from ._companion import Fit, Layout, d_matrix, empty_fit, robust_keep, with_model_check
 from ._covariance import batch_covariance, prior_scale_for
 from ._lsq import solve_x
@@ -199,7 +199,7 @@ def _reduce(ctx: Context) -> _Reduced:
     """Blocks of the usable samples and their means; the reference field at the block rate
     (:meth:`Context.block_reference`)."""
     tc = ctx.config.twostep
-    blocks = make_blocks(ctx.t, ctx.tm.mode, ctx.usable, tc.max_rate_Hz)
+    blocks = ctx.companion_blocks(tc.max_rate_Hz, attitude=False)
     ref = ctx.block_reference(blocks, attitude=False)
     if not bool(np.all(ref.ok)):  # a reference that is not finite: leave those blocks out
         keep = ref.ok
