@@ -94,20 +94,6 @@ class Context:
                 other.__dict__.pop(key, None)
         return other
 
-    #: cached geometry that depends on the samples and the TLEs only (not on the configuration)
-    _SHARED = (
-        "_ephemeris",
-        "sun_unit",
-        "lvlh_rows",
-        "sp_rows",
-        "attitude_rows",
-        "attitude_known",
-        "igrf_field",
-        "b_ref_eci_nT",
-        "b_ref_body_nT",
-        "b_ref_norm_nT",
-    )
-
     def memo(self, key: tuple[Any, ...], build: Callable[[], _T]) -> _T:
         """``build()``, computed once per ``key`` for these samples: for reductions that do not
         depend on the polynomial degree (``key`` names everything else they depend on, e.g.
@@ -121,15 +107,16 @@ class Context:
         cfg = self.config.with_degree(method, 0).with_method(method)
         return json.dumps(cfg.to_dict(), sort_keys=True)
 
-    def adopt_geometry(self, other: Context) -> None:
-        """Keep the configuration-independent geometry that ``other`` (made by
-        :meth:`with_config` from this context) has computed, so that the next context made
-        from this one starts with it."""
+    def adopt_all(self, other: Context) -> None:
+        """Keep everything ``other`` (made by :meth:`with_config` from this context with a
+        configuration that differs by the method or the polynomial degree only) has computed:
+        no cached value depends on them (the selection, the torquer rule, the regressors and
+        the mounting are common settings)."""
         if other.tm is not self.tm:
-            raise ValueError("adopt_geometry needs a context of the same telemetry")
-        for key in self._SHARED:
-            if key in other.__dict__ and key not in self.__dict__:
-                self.__dict__[key] = other.__dict__[key]
+            raise ValueError("adopt_all needs a context of the same telemetry")
+        for key, value in other.__dict__.items():
+            if key != "config":
+                self.__dict__.setdefault(key, value)
 
     #: cached per-sample geometry that a subset can slice instead of recomputing
     _PER_SAMPLE = (
@@ -155,9 +142,10 @@ class Context:
         if not contiguous:
             return self._subset(index)
         key = ("subset", int(index[0]), int(index.size))
-        return self.memo(key, lambda: self._subset(index)).with_config(self.config)
+        span = slice(int(index[0]), int(index[-1]) + 1)  # views instead of copies
+        return self.memo(key, lambda: self._subset(span)).with_config(self.config)
 
-    def _subset(self, index: NDArray[np.intp]) -> Context:
+    def _subset(self, index: NDArray[np.intp] | slice) -> Context:
         other = Context(self.tm.select(index), self.tles, self.config, self.indices, oems=self.oems)
         other.mount = self.mount
         cached = self.__dict__

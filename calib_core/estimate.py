@@ -79,6 +79,7 @@ def _auto_degree(method: str, ctx: Context) -> EstimateResult:
     for d in range(AUTO_MAX_DEGREE + 1):
         ctx_d = ctx.with_config(ctx.config.with_degree(method, d))
         fits[d] = (ctx_d, run(ctx_d))
+        ctx.adopt_all(ctx_d)  # the next degree starts from the geometry computed so far
         if d == 0:
             continue
         test = dict(fits[d][1].diagnostics.get("degree_test") or {})
@@ -212,5 +213,5 @@ def estimate_all(
             results[m].ephemeris_sources = ctx.ephemeris_sources
         except EstimationInputError as exc:
             skipped[m] = str(exc)
-        base.adopt_geometry(ctx)  # the next method starts from the geometry computed so far
+        base.adopt_all(ctx)  # the next method starts from the geometry computed so far
     return Comparison(results=results, skipped=skipped)
