@@ -2,7 +2,8 @@
 
     python bench/estimate.py [--hours 24] [--rate 10] [--methods orbit_geometry,twostep,...]
                              [--reference-mean zero|igrf] [--full] [--per-mode]
-                             [--model] [--poly-degree 0|1|2|3|auto]
+                             [--model] [--poly-degree 0|1|2|3|auto] [--all-rounds K]
+                             [--clock wall|cpu]
 
 Each method runs on a fresh copy of the telemetry (geometry not shared), so the time includes
 the ephemeris (SGP4 from the TLE), frames, Sun and IGRF-14. ``first_s`` is the first run on the
@@ -23,6 +24,9 @@ with the full model included).
 ``--all-rounds K`` then times ``estimate_all`` (method ``all``: one shared geometry) side by
 side with each single method, K rounds, and prints per round the ratio of ``all`` to the
 slowest single method of that round, min / median / max. Target <= 1.5.
+
+``--clock cpu`` times with the process's CPU time (all threads) instead of the wall clock: on a
+shared machine the wall clock mostly measures the other processes.
 """
 
 from __future__ import annotations
@@ -62,6 +66,9 @@ _MODEL_SPEC: dict[str, object] = {
 }
 
 
+_clock = time.perf_counter
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--hours", type=float, default=24.0)
@@ -73,7 +80,10 @@ def main() -> None:
     ap.add_argument("--model", action="store_true", help="the full sensor model (see above)")
     ap.add_argument("--poly-degree", default=None, help="0-3 or auto (--model: auto)")
     ap.add_argument("--all-rounds", type=int, default=3, help="rounds of the 'all' comparison")
+    ap.add_argument("--clock", default="wall", choices=["wall", "cpu"])
     args = ap.parse_args()
+    global _clock
+    _clock = time.process_time if args.clock == "cpu" else time.perf_counter
     model = _MODEL_SPEC if args.model else {}
     degree: object = args.poly_degree or ("auto" if args.model else 0)
     if degree != "auto":
@@ -120,9 +130,9 @@ def main() -> None:
         times = []
         for _ in range(3):
             gc.collect()
-            t1 = time.perf_counter()
+            t1 = _clock()
             res = estimate(dataclasses.replace(tm), [sim.tle], cfg, method=method)
-            times.append(time.perf_counter() - t1)
+            times.append(_clock() - t1)
         gc.collect()
         tracemalloc.start()
         estimate(dataclasses.replace(tm), [sim.tle], cfg, method=method)
@@ -149,17 +159,21 @@ def main() -> None:
 def _compare_all(tm: Any, tle: Any, cfg: EstimationConfig, methods: list[str], k: int) -> None:
     """``estimate_all`` against the slowest single method, timed side by side per round."""
     ratios = []
+    rounds: list[dict[str, float]] = []
+    all_times: list[float] = []
     for i in range(k):
         single = {}
         for method in methods:
             gc.collect()
-            t1 = time.perf_counter()
+            t1 = _clock()
             estimate(dataclasses.replace(tm), [tle], cfg, method=method)
-            single[method] = time.perf_counter() - t1
+            single[method] = _clock() - t1
         gc.collect()
-        t1 = time.perf_counter()
+        t1 = _clock()
         estimate_all(dataclasses.replace(tm), [tle], cfg)
-        all_s = time.perf_counter() - t1
+        all_s = _clock() - t1
+        rounds.append(single)
+        all_times.append(all_s)
         slowest = max(single, key=lambda m: single[m])
         ratios.append(all_s / single[slowest])
         each = ", ".join(f"{m} {s:.3f} s" for m, s in single.items())
@@ -169,6 +183,9 @@ def _compare_all(tm: Any, tle: Any, cfg: EstimationConfig, methods: list[str], k
         f"RATIO all / slowest single method: min {ratios[0]:.2f} median "
         f"{ratios[len(ratios) // 2]:.2f} max {ratios[-1]:.2f} (target <= 1.5)"
     )
+    for name, vals in [*((m, [r[m] for r in rounds]) for m in methods), ("all", all_times)]:
+        v = sorted(vals)
+        print(f"{name:16s} s min {v[0]:.3f} median {v[len(v) // 2]:.3f} max {v[-1]:.3f}")
 
 
 if __name__ == "__main__":
