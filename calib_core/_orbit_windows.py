@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ._arrays import BoolArray, FloatArray
+from ._orbit_harmonics import MIN_COVERAGE, HarmonicFit, fit_design, line_weight, node_angles
 from .constants import TWO_PI
 from .context import Context
 from .ephemeris import orbit_phase_rad
@@ -36,6 +37,12 @@ class Window:
     y: FloatArray  # (3,) mean of T @ B_body
     mu: FloatArray  # (3,) mean of T @ B_ref_body (frame components of IGRF)
     sample_index: NDArray[np.intp]  # usable samples inside the window
+    #: fraction of the orbit the samples cover (1 for a whole orbit without gaps)
+    coverage: float = 1.0
+    #: the mode's harmonic fit that the averages subtract (None: plain whole-orbit means),
+    #: and the positions of the window's grid points in it
+    harmonic: HarmonicFit | None = None
+    grid_position: NDArray[np.intp] | None = None
 
 
 @dataclass
@@ -197,14 +204,101 @@ class _MeasuredChannels:
         return out
 
 
+@dataclass
+class _Stretch:
+    """A contiguous single-mode stretch and its geometry on the <= 10 s grid."""
+
+    seg: NDArray[np.intp]  # sample indices
+    t: FloatArray  # (n,) times of seg
+    grid: NDArray[np.intp]  # positions in seg of the grid points
+    mode: str
+    run: int  # the mode run (between mode changes) the stretch belongs to
+    phase: FloatArray  # (g,) in-plane angle since the stretch start
+    speed: FloatArray  # (g,) EP: |v| / mean; SP: ones
+    scale: float  # the mean speed
+    mu: FloatArray  # (g, 3) frame components of IGRF-14
+    #: (g, 3) harmonic parts of the measured field and of mu (zeros without harmonics)
+    p_meas: FloatArray | None = None
+    p_ref: FloatArray | None = None
+
+    @property
+    def tg(self) -> FloatArray:
+        return np.asarray(self.t[self.grid], dtype=np.float64)
+
+
+def _stretch(ctx: Context, seg: NDArray[np.intp], run: int) -> _Stretch:
+    t = ctx.t[seg]
+    g = _grid(t, _GEOMETRY_STEP_S)
+    sg, tg = seg[g], t[g]
+    rg, vg = ctx.r_km[sg], ctx.v_km_s[sg]
+    mode = str(ctx.tm.mode[seg[0]])
+    earth = mode == "earth"
+    frame_g = lvlh_rows(rg, vg) if earth else sun_pointing_rows(rg, vg, sun_unit_teme(tg))
+    speed_g = np.linalg.norm(vg, axis=1) if earth else np.ones(tg.size)
+    scale = float(np.mean(speed_g))
+    return _Stretch(
+        seg=seg,
+        t=t,
+        grid=g,
+        mode=mode,
+        run=run,
+        phase=orbit_phase_rad(rg, vg, tg),
+        speed=speed_g / scale,
+        scale=scale,
+        mu=matvec(frame_g, igrf_teme(rg, tg)),
+    )
+
+
+def _measured_frame(ctx: Context, idx: NDArray[np.intp], mode: str) -> FloatArray:
+    """(n, 3) T @ B_body and (n, 3, 3) T at samples (T = I for the nominal attitude)."""
+    b = ctx.b_body_nT[idx]
+    if ctx.tm.quat_wxyz is None:
+        return np.asarray(b, dtype=np.float64)
+    return np.asarray(np.einsum("nij,nj->ni", _frame_T(ctx, idx, mode), b), dtype=np.float64)
+
+
+def _frame_T(ctx: Context, idx: NDArray[np.intp], mode: str) -> FloatArray:
+    r, v = ctx.r_km[idx], ctx.v_km_s[idx]
+    frame = (
+        lvlh_rows(r, v) if mode == "earth" else sun_pointing_rows(r, v, sun_unit_teme(ctx.t[idx]))
+    )
+    assert ctx.tm.quat_wxyz is not None
+    return np.asarray(np.matmul(frame, quat_to_rows_body_to_eci(ctx.tm.quat_wxyz[idx])))
+
+
+def _harmonics(ctx: Context, stretches: list[_Stretch]) -> HarmonicFit | None:
+    """Fit one mode's harmonic design on its stretches' grids; store the harmonic parts of
+    the measured field and of mu on each stretch. None where it does not apply."""
+    if not stretches:
+        return None
+    mode = stretches[0].mode
+    idx = np.concatenate([s.seg[s.grid] for s in stretches])
+    r, v, t = ctx.r_km[idx], ctx.v_km_s[idx], ctx.t[idx]
+    T = None if ctx.tm.quat_wxyz is None else _frame_T(ctx, idx, mode)
+    fit = fit_design(idx, t, node_angles(r, v, t), line_weight(r, v, mode == "earth"), T)
+    if fit is None:
+        return None
+    p_meas, p_ref = fit.parts(
+        [_measured_frame(ctx, idx, mode), np.concatenate([s.mu for s in stretches])]
+    )
+    bounds = np.cumsum([0] + [s.grid.size for s in stretches])
+    for s, a, b in zip(stretches, bounds[:-1], bounds[1:], strict=True):
+        s.p_meas, s.p_ref = p_meas[a:b], p_ref[a:b]
+    return fit
+
+
 def find_windows(ctx: Context, modes: tuple[str, ...] = MODES) -> list[Window]:
-    """Whole-orbit windows inside contiguous single-mode stretches (see module docstring).
+    """Orbit windows of single-mode stretches (see module docstring).
 
     The measured field is integrated at full rate. The geometry that varies on the orbit time
-    scale — the orbit phase that places the window ends, and the transformation-frame
-    components of IGRF-14 (mu) — is evaluated on a <= 10 s grid of the same samples: the
-    phase is then interpolated to the window ends (error < 1 ms) and mu integrated on the grid
-    (trapezoid error < 0.02 nT for a window), which keeps a day of 10 Hz data cheap.
+    scale — the orbit phase that places the window ends, the transformation-frame components
+    of IGRF-14 (mu) and the harmonic parts (:mod:`calib_core._orbit_harmonics`) — is
+    evaluated on a <= 10 s grid of the same samples: the phase is then interpolated to the
+    window ends (error < 1 ms) and mu integrated on the grid (trapezoid error < 0.02 nT for a
+    window), which keeps a day of 10 Hz data cheap. A mode whose harmonics leave the bias
+    determined gets an orbit window per orbit of each mode run, gaps inside it allowed (at
+    least :data:`MIN_COVERAGE` of the orbit covered); otherwise whole orbits inside
+    contiguous stretches only.
     """
     og = ctx.config.orbit_geometry
     mode_all = ctx.tm.mode
@@ -212,52 +306,133 @@ def find_windows(ctx: Context, modes: tuple[str, ...] = MODES) -> list[Window]:
     for m in modes:
         in_modes |= mode_all == m
     candidate = ctx.usable_without_torquer & ctx.attitude_known & in_modes
+    change = np.zeros(ctx.n, dtype=np.int64)
+    change[1:] = mode_all[1:] != mode_all[:-1]
+    mode_run = np.cumsum(change)
+    stretches = [
+        _stretch(ctx, seg, int(mode_run[seg[0]])) for seg in _segments(ctx, candidate, og.max_gap_s)
+    ]
     windows: list[Window] = []
-    quats = ctx.tm.quat_wxyz
-    for seg in _segments(ctx, candidate, og.max_gap_s):
-        t = ctx.t[seg]
-        g = _grid(t, _GEOMETRY_STEP_S)
-        sg = seg[g]
-        tg = t[g]
-        rg, vg = ctx.r_km[sg], ctx.v_km_s[sg]
-        phase_g = orbit_phase_rad(rg, vg, tg)
-        n_orbits = int(np.floor(float(phase_g[-1] - phase_g[0]) / TWO_PI + 1e-9))
-        if n_orbits < 1:
+    for m in modes:
+        mine = [s for s in stretches if s.mode == m]
+        fit = _harmonics(ctx, mine)
+        if fit is not None:
+            for run in sorted({s.run for s in mine}):
+                windows += _run_windows(ctx, [s for s in mine if s.run == run], fit)
+        else:
+            for s in mine:
+                windows += _whole_orbits(ctx, s)
+    return sorted(windows, key=lambda w: w.start_unix)
+
+
+def _whole_orbits(ctx: Context, s: _Stretch) -> list[Window]:
+    """Whole orbits inside one contiguous stretch (no harmonics)."""
+    n_orbits = int(np.floor(float(s.phase[-1] - s.phase[0]) / TWO_PI + 1e-9))
+    if n_orbits < 1:
+        return []
+    tg, t = s.tg, s.t
+    tau = np.interp(s.phase[0] + TWO_PI * np.arange(n_orbits + 1), s.phase, tg)
+    tau[0] = t[0]
+    pieces = _Pieces(ctx, s, tau)
+    return [_window([pieces.acc(np.array([k]))], s.mode, 1.0) for k in range(n_orbits)]
+
+
+def _run_windows(ctx: Context, run: list[_Stretch], fit: HarmonicFit) -> list[Window]:
+    """The whole orbits (in orbit phase) of a mode run, gaps between its stretches allowed:
+    each window sums the pieces of the stretches inside it and is kept when they cover at
+    least MIN_COVERAGE of the orbit; a run shorter than one orbit gives no window."""
+    tg = np.concatenate([s.tg for s in run])
+    sg = np.concatenate([s.seg[s.grid] for s in run])
+    phase = orbit_phase_rad(ctx.r_km[sg], ctx.v_km_s[sg], tg)
+    n_orbits = int(np.floor(float(phase[-1]) / TWO_PI + 1e-9))
+    if n_orbits < 1:
+        return []
+    tau = np.interp(TWO_PI * np.arange(n_orbits + 1), phase, tg)
+    pieces = []
+    for s in run:
+        lo, hi = max(float(s.t[0]), float(tau[0])), min(float(s.t[-1]), float(tau[-1]))
+        if hi <= lo:
             continue
-        mode = str(mode_all[seg[0]])
-        earth = mode == "earth"
-        tau = np.interp(phase_g[0] + TWO_PI * np.arange(n_orbits + 1), phase_g, tg)
-        tau[0] = t[0]
-        # mu: frame components of IGRF on the grid
-        frame_g = lvlh_rows(rg, vg) if earth else sun_pointing_rows(rg, vg, sun_unit_teme(tg))
-        speed_g = np.linalg.norm(vg, axis=1) if earth else np.ones(tg.size)
-        scale = float(np.mean(speed_g))
-        speed_g = speed_g / scale
-        grid_vals = np.column_stack(
-            [matvec(frame_g, igrf_teme(rg, tg)) * speed_g[:, None], speed_g]
+        inside = tau[(tau > lo) & (tau < hi)]
+        bounds = np.concatenate([[lo], inside, [hi]])
+        orbit = np.clip(np.searchsorted(tau, bounds[:-1], side="right") - 1, 0, n_orbits - 1)
+        cover = np.diff(np.interp(bounds, tg, phase)) / TWO_PI
+        pieces.append((_Pieces(ctx, s, bounds), orbit, cover))
+    out: list[Window] = []
+    for k in range(n_orbits):
+        accs = [p.acc(np.flatnonzero(o == k)) for p, o, _ in pieces if np.any(o == k)]
+        coverage = sum(float(np.sum(c[o == k])) for _, o, c in pieces)
+        if accs and coverage >= MIN_COVERAGE:
+            w = _window(accs, run[0].mode, min(coverage, 1.0))
+            w.harmonic = fit
+            w.grid_position = np.flatnonzero(np.isin(fit.index, w.sample_index))
+            out.append(w)
+    return out
+
+
+@dataclass
+class _Acc:
+    """Sums over some intervals of one stretch."""
+
+    J: FloatArray  # full-rate channels (see _MeasuredChannels)
+    Jg: FloatArray  # grid channels: mu speed (3), speed, p_meas speed (3), p_ref speed (3)
+    t_weighted: float  # integral of speed * t
+    samples: int
+    index: NDArray[np.intp]
+    start: float
+    end: float
+
+
+class _Pieces:
+    """Integrals of a stretch over the intervals between sorted ``bounds`` (times)."""
+
+    def __init__(self, ctx: Context, s: _Stretch, bounds: FloatArray) -> None:
+        channels = _MeasuredChannels(ctx, s.seg, s.t, s.mode == "earth", s.scale)
+        self.J = _window_integrals(s.t, channels, channels.nch, bounds)
+        zeros = np.zeros_like(s.mu)
+        pm = zeros if s.p_meas is None else s.p_meas
+        pr = zeros if s.p_ref is None else s.p_ref
+        sp = s.speed[:, None]
+        grid_vals = np.column_stack([s.mu * sp, s.speed, pm * sp, pr * sp])
+        self.Jg = _window_integrals(s.tg, grid_vals.__getitem__, 10, bounds)
+        self.starts = np.searchsorted(s.t, bounds[:-1], side="left")
+        self.stops = np.searchsorted(s.t, bounds[1:], side="left")
+        self.stops[-1] = max(self.stops[-1], s.t.size if bounds[-1] >= s.t[-1] else 0)
+        self.bounds, self.s = bounds, s
+
+    def acc(self, sel: NDArray[np.intp]) -> _Acc:
+        J = self.J[sel].sum(axis=0)
+        idx = np.concatenate(
+            [self.s.seg[a:b] for a, b in zip(self.starts[sel], self.stops[sel], strict=True)]
         )
-        Jg = _window_integrals(tg, grid_vals.__getitem__, 4, tau)
-        channels = _MeasuredChannels(ctx, seg, t, earth, scale)
-        J = _window_integrals(t, channels, channels.nch, tau)
-        starts = np.searchsorted(t, tau[:-1], side="left")
-        stops = np.searchsorted(t, tau[1:], side="left")
-        for k in range(n_orbits):
-            norm = J[k, 3]
-            A = np.eye(3) if quats is None else J[k, 5:14].reshape(3, 3) / norm
-            windows.append(
-                Window(
-                    mode=mode,
-                    start_unix=float(tau[k]),
-                    end_unix=float(tau[k + 1]),
-                    mid_unix=float(t[0] + J[k, 4] / norm),
-                    samples=int(stops[k] - starts[k]),
-                    A=A,
-                    y=J[k, 0:3] / norm,
-                    mu=Jg[k, 0:3] / Jg[k, 3],
-                    sample_index=seg[starts[k] : stops[k]],
-                )
-            )
-    return windows
+        return _Acc(
+            J=J,
+            Jg=self.Jg[sel].sum(axis=0),
+            t_weighted=float(J[4] + self.s.t[0] * J[3]),
+            samples=int(idx.size),
+            index=idx,
+            start=float(self.bounds[sel[0]]),
+            end=float(self.bounds[sel[-1] + 1]),
+        )
+
+
+def _window(accs: list[_Acc], mode: str, coverage: float) -> Window:
+    J = np.sum([a.J for a in accs], axis=0)
+    Jg = np.sum([a.Jg for a in accs], axis=0)
+    norm, norm_g = J[3], Jg[3]
+    A = np.eye(3) if J.size == 5 else J[5:14].reshape(3, 3) / norm
+    return Window(
+        mode=mode,
+        start_unix=min(a.start for a in accs),
+        end_unix=max(a.end for a in accs),
+        mid_unix=sum(a.t_weighted for a in accs) / norm,
+        samples=sum(a.samples for a in accs),
+        A=A,
+        y=J[0:3] / norm - Jg[4:7] / norm_g,
+        mu=(Jg[0:3] - Jg[7:10]) / norm_g,
+        sample_index=np.concatenate([a.index for a in accs]),
+        coverage=coverage,
+    )
 
 
 def rows_from(windows: list[Window], gains: dict[str, tuple[bool, bool, bool]]) -> Rows:

@@ -1,0 +1,148 @@
+"""The orbit-frame field of ``orbit_geometry`` as a Fourier series, for windows with gaps.
+
+Seen in a mode's transformation frame, the geomagnetic field along a near-circular orbit is a
+smooth function F(u, lambda) of the argument of latitude u and the Earth-fixed longitude of
+the ascending node lambda (the orbit ring turns under the Earth once a day). For the EP
+along-track component, F (weighted by dl/du) has zero mean over u at every lambda: it is the
+line integral of a curl-free field around the closed ring. Per mode and frame component k
+
+    w (T b)_k + sum_{1 <= n <= N, |m| <= M} (a_nm cos(n u + m lambda) + s_nm sin(...)),
+
+w = (dl/du) / mean (EP; 1 for SP), b a quadratic in time, is fitted by least squares on the
+<= 10 s geometry grid of the windows; the harmonic part P (no n = 0 term, so it cannot absorb
+the bias) is what a window average subtracts before it is a row of the solve, for the
+measured field and the IGRF-14 reference alike. Then a gap inside an orbit removes those
+samples' weight instead of leaving the orbit-periodic field in the mean, and the part of the
+Earth-rotation residual that the series describes goes too. Fields nT, angles rad, times Unix
+s. The derivation and the figures: docs/methods.md, "orbit_geometry"; used by
+:mod:`calib_core._orbit_windows`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ._arrays import FloatArray
+from .frames import gmst_rad
+
+#: harmonics in u (1..N) and in lambda (-M..M): on a 3-day, 30 %-gap EP set the along-track
+#: geometric residual is 35 nT with (4, 2), 2 nT with (6, 4), 0.6 nT with (8, 4)
+N_U = 8
+M_LAMBDA = 4
+#: degree of the time polynomial of the bias inside the harmonic fit
+FIT_DEGREE = 2
+#: the harmonics are used only when they leave the bias determined: the variance of the
+#: constant grows by at most this factor against a fit without them ...
+MAX_VARIANCE_INFLATION = 2.0
+#: ... and the grid holds at least this many points per unknown
+MIN_POINTS_PER_UNKNOWN = 10
+#: an orbit window is used when its data cover at least this fraction of the orbit
+MIN_COVERAGE = 0.5
+
+
+def node_angles(r_km: FloatArray, v_km_s: FloatArray, t_unix: FloatArray) -> FloatArray:
+    """(n, 2): argument of latitude u and Earth-fixed longitude of the ascending node, rad."""
+    h = np.cross(r_km, v_km_s)
+    h /= np.linalg.norm(h, axis=1, keepdims=True)
+    node = np.cross(np.array([0.0, 0.0, 1.0]), h)
+    node /= np.maximum(np.linalg.norm(node, axis=1, keepdims=True), 1e-12)
+    q = np.cross(h, node)
+    u = np.arctan2(np.einsum("ij,ij->i", r_km, q), np.einsum("ij,ij->i", r_km, node))
+    lam = np.arctan2(node[:, 1], node[:, 0]) - gmst_rad(t_unix)
+    return np.column_stack([u, lam])
+
+
+def line_weight(r_km: FloatArray, v_km_s: FloatArray, earth: bool) -> FloatArray:
+    """dl/du normalised to mean 1 (EP: |v| / du/dt), ones for SP."""
+    if not earth:
+        return np.ones(r_km.shape[0])
+    h = np.linalg.norm(np.cross(r_km, v_km_s), axis=1)
+    w = np.linalg.norm(v_km_s, axis=1) * np.einsum("ij,ij->i", r_km, r_km) / h
+    return np.asarray(w / np.mean(w), dtype=np.float64)
+
+
+def harmonic_columns(angles: FloatArray, n_u: int, m_lambda: int) -> FloatArray:
+    """(n, 2 n_u (2 m_lambda + 1)) cos and sin of n u + m lambda, n >= 1."""
+    nn, mm = np.meshgrid(np.arange(1, n_u + 1), np.arange(-m_lambda, m_lambda + 1))
+    arg = angles[:, :1] * nn.ravel()[None, :] + angles[:, 1:2] * mm.ravel()[None, :]
+    return np.hstack([np.cos(arg), np.sin(arg)])
+
+
+@dataclass
+class HarmonicFit:
+    """The fitted design of one mode; :meth:`parts` gives P / w at the grid points."""
+
+    index: NDArray[np.intp]  # the grid's sample indices (into the context)
+    weight: FloatArray  # (n,) w
+    harmonics: FloatArray  # (n, p_h) H
+    #: bias columns of each frame component (n, n_b): one block shared by the three (T = I)
+    #: or one per component; and the pseudo-inverse of each [B_k, H] normal matrix
+    bias: list[FloatArray]
+    normal_inv: list[FloatArray]
+    variance_inflation: float = 0.0
+
+    def parts(self, fields: list[FloatArray]) -> list[FloatArray]:
+        """Each field's harmonic part (divided by w) at the grid points, (n, 3) frame
+        components, fitted jointly with the bias polynomial (normal equations; H^T Z and
+        H c once for all fields and components)."""
+        nf = len(fields)
+        Z = np.stack([self.weight[:, None] * f for f in fields], axis=2)  # (n, 3, nf)
+        H = self.harmonics
+        HtZ = (H.T @ Z.reshape(Z.shape[0], -1)).reshape(H.shape[1], 3, nf)
+        coef = np.empty((H.shape[1], 3, nf))
+        for k in range(3):
+            B = self.bias[min(k, len(self.bias) - 1)]
+            Ninv = self.normal_inv[min(k, len(self.normal_inv) - 1)]
+            rhs = np.vstack([B.T @ Z[:, k, :], HtZ[:, k, :]])
+            coef[:, k, :] = (Ninv @ rhs)[B.shape[1] :]
+        P = (H @ coef.reshape(H.shape[1], -1)).reshape(-1, 3, nf) / self.weight[:, None, None]
+        return [np.ascontiguousarray(P[:, :, i]) for i in range(nf)]
+
+
+def fit_design(
+    index: NDArray[np.intp],
+    t_unix: FloatArray,
+    angles: FloatArray,
+    weight: FloatArray,
+    T: FloatArray | None,
+) -> HarmonicFit | None:
+    """The design of one mode's grid (T: (n, 3, 3) body -> frame, None for T = I), or None
+    where the harmonics would not leave the bias determined (too few points, or a variance
+    inflation of the bias polynomial above :data:`MAX_VARIANCE_INFLATION`)."""
+    n = t_unix.size
+    p_h = 2 * N_U * (2 * M_LAMBDA + 1)
+    n_poly = FIT_DEGREE + 1
+    if n < MIN_POINTS_PER_UNKNOWN * (p_h + 3 * n_poly) or np.ptp(t_unix) <= 0:
+        return None
+    tau = (t_unix - t_unix[-1]) / float(np.ptp(t_unix))
+    B0 = weight[:, None] * tau[:, None] ** np.arange(n_poly)[None, :]
+    H = harmonic_columns(angles, N_U, M_LAMBDA)
+    HtH = H.T @ H
+    N0inv = _joint_inverse(B0, H, HtH)
+    inflation = float(np.max(np.diag(N0inv)[:n_poly] / np.diag(np.linalg.inv(B0.T @ B0))))
+    if not np.isfinite(inflation) or inflation > MAX_VARIANCE_INFLATION:
+        return None
+    if T is None:
+        return HarmonicFit(index, weight, H, [B0], [N0inv], inflation)
+    bias = [(T[:, k, :, None] * B0[:, None, :]).reshape(n, -1) for k in range(3)]
+    inv = [_joint_inverse(B, H, HtH) for B in bias]
+    return HarmonicFit(index, weight, H, bias, inv, inflation)
+
+
+def _joint_inverse(B: FloatArray, H: FloatArray, HtH: FloatArray) -> FloatArray:
+    BtH = B.T @ H
+    N = np.block([[B.T @ B, BtH], [BtH.T, HtH]])
+    return _pinv_sym(N)
+
+
+def _pinv_sym(N: FloatArray) -> FloatArray:
+    """Pseudo-inverse of a symmetric positive semi-definite matrix (eigenvalues below 1e-10
+    of the largest dropped: harmonics the data cannot tell apart)."""
+    vals, vecs = np.linalg.eigh(N)
+    keep = vals > 1e-10 * float(np.max(vals))
+    inv = np.zeros_like(vals)
+    inv[keep] = 1.0 / vals[keep]
+    return np.asarray((vecs * inv[None, :]) @ vecs.T, dtype=np.float64)
