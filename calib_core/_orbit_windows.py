@@ -59,6 +59,8 @@ class Rows:
     #: (m,) window mean of the field-proportional error D_hat . B_ref (see
     #: :func:`calib_core.orbit_geometry._field_proportional`); zeros until estimated
     e: FloatArray | None = None
+    #: (m, n_reg) normalised regressor values of the rows (``calib_core._orbit_regressors``)
+    h: FloatArray | None = None
 
     def subset(self, keep: BoolArray) -> Rows:
         return Rows(
@@ -70,7 +72,17 @@ class Rows:
             self.mode[keep],
             self.comp[keep],
             None if self.e is None else self.e[keep],
+            None if self.h is None else self.h[keep],
         )
+
+    @property
+    def n_reg(self) -> int:
+        return 0 if self.h is None else int(self.h.shape[1])
+
+    @property
+    def n_reg_fitted(self) -> int:
+        """Regressor columns that are not zero (fitted)."""
+        return 0 if self.h is None else int(np.count_nonzero(np.any(self.h != 0.0, axis=0)))
 
     def __len__(self) -> int:
         return int(self.y.shape[0])

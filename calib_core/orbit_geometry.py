@@ -22,6 +22,7 @@ from ._arrays import BoolArray, FloatArray
 from ._lsq import LsqSolution, solve_with_prior
 from ._model_terms import no_regressors_note, resolved_degree, wald_f_test
 from ._orbit_fp import field_proportional
+from ._orbit_regressors import regressors_report, window_regressors
 from ._orbit_windows import MODES, Rows, Window, find_windows, rows_from
 from .context import Context
 from .frames import lvlh_rows, sun_pointing_rows
@@ -47,11 +48,14 @@ class _TimeBasis:
         return np.asarray(tau[:, None] ** np.arange(self.degree + 1)[None, :], dtype=np.float64)
 
     def design(self, rows: Rows) -> FloatArray:
-        """(m, 3 (d+1)) design matrix; unknowns ordered axis-major: c[axis, j]."""
+        """(m, 3 (d+1) + 3 n_reg) design matrix; unknowns ordered axis-major: c[axis, j],
+        then the normalised regressor coefficients K[r, axis] (body frame)."""
         ph = self.phi(rows.t)
-        return np.asarray(
-            (rows.a[:, :, None] * ph[:, None, :]).reshape(len(rows), -1), dtype=np.float64
-        )
+        G = (rows.a[:, :, None] * ph[:, None, :]).reshape(len(rows), -1)
+        if rows.h is not None and rows.n_reg:
+            GK = (rows.h[:, :, None] * rows.a[:, None, :]).reshape(len(rows), -1)
+            G = np.hstack([G, GK])
+        return np.asarray(G, dtype=np.float64)
 
     def per_second(self, c: FloatArray) -> FloatArray:
         """(3, d+1) normalised coefficients -> nT / s**j."""
@@ -84,7 +88,8 @@ def _solve(
     reference_igrf: bool,
 ) -> _Solve:
     """Weighted LS with iteratively estimated per-row-type scatter."""
-    p = 3 * (basis.degree + 1)
+    n_poly = 3 * (basis.degree + 1)
+    p = n_poly + 3 * rows.n_reg
     prior = ctx.config.bias_prior_nT
     G = basis.design(rows)
     rhs = rows.y - rows.mu if reference_igrf else rows.y.copy()
@@ -99,7 +104,7 @@ def _solve(
         for mode, comp in types:
             sel = rows.of_type(mode, comp)
             n_k = int(sel.sum())
-            dof = n_k - (basis.degree + 1)
+            dof = n_k - (basis.degree + 1) - rows.n_reg_fitted
             if dof >= 1:
                 s = float(np.sqrt(np.sum(resid[sel] ** 2) / dof)) * _student_factor(dof)
                 s = max(s, _noise_floor(ctx, windows, rows, sel))
@@ -108,7 +113,7 @@ def _solve(
             scatter[(mode, comp)] = s
             weights[sel] = 1.0 / s**2
         sol = solve_with_prior(G, rhs, weights, prior)
-    c = sol.x.reshape(3, basis.degree + 1)
+    c = sol.x[:n_poly].reshape(3, basis.degree + 1)
     # the epoch is t0 (tau = 0): the bias is the j = 0 coefficient of each axis
     pick = np.arange(3) * (basis.degree + 1)
     cov_b = sol.cov[np.ix_(pick, pick)]
@@ -148,7 +153,7 @@ def _fallback_scatter(
 ) -> float:
     """Per-window error when too few windows to measure it: the sample-level RMS of the row's
     residual, i.e. errors assumed fully correlated within a window (conservative)."""
-    c = x.reshape(3, basis.degree + 1)
+    c = x[: 3 * (basis.degree + 1)].reshape(3, basis.degree + 1)
     vals: list[FloatArray] = []
     for wi, comp in zip(rows.window[sel], rows.comp[sel], strict=True):
         w = windows[int(wi)]
@@ -279,7 +284,11 @@ def _estimate_rows(
             "scatter_nT": None if src is None else src.scatter_nT.get((mode, comp)),
         }
     shift = None if keep is None else [float(x) for x in ctx.mount.T @ keep.sys_body]
+    n_poly = 3 * (basis.degree + 1)
     return summary, {
+        "_regressors": None
+        if keep is None or not rows.n_reg
+        else (keep.sol.x[n_poly:].reshape(-1, 3), keep.sol.cov[n_poly:, n_poly:]),
         "rows": diag_rows,
         "model_order": order,
         "degree_test": degree_test,
@@ -342,6 +351,8 @@ def estimate_orbit_geometry(ctx: Context) -> EstimateResult:
     windows = find_windows(ctx)
     rows = rows_from(windows, gains)
     rows.e, fp_diag = field_proportional(ctx, windows, rows, degree)
+    reg = window_regressors(ctx, windows, rows)
+    rows.h = None if reg is None else reg.u
 
     used_windows = [w for i, w in enumerate(windows) if np.any(rows.window == i)]
     if used_windows:
@@ -355,6 +366,7 @@ def estimate_orbit_geometry(ctx: Context) -> EstimateResult:
     )
 
     summary, diag_main = _estimate_rows(rows, windows, ctx, basis)
+    k_fit = diag_main.pop("_regressors")
 
     per_mode: dict[str, ModeBias] | None = None
     if cfg.per_mode:
@@ -399,7 +411,11 @@ def estimate_orbit_geometry(ctx: Context) -> EstimateResult:
         "ephemeris": ctx.ephemeris_kinds,
         "reference_mean": og.reference_mean,
     }
-    if cfg.regressors:
+    if reg is not None and k_fit is not None:
+        result.regressors = regressors_report(ctx, reg, k_fit[0], k_fit[1], bool(used_windows))
+        if cfg.mtq == "regress":
+            result.diagnostics["regressors"] = {"mtq": "torquer samples excluded from windows"}
+    elif cfg.regressors:
         result.diagnostics["regressors"] = no_regressors_note(cfg.regressors, cfg.mtq)
     if not used_windows:
         result.diagnostics["reason"] = (

@@ -62,6 +62,7 @@ def _temperature_day(time_shift_s: float = 0.0) -> Simulation:
 
 CASES = [
     ("orbit_geometry", {"orbit_geometry": {"reference_mean": "igrf"}}, "earth"),
+    ("orbit_geometry", {}, "earth"),  # model-free: the along-track axis only
     ("twostep", {}, "earth"),
     ("attitude_ls", {}, "earth"),
     ("twostep", {"per_mode": True}, "mixed"),
@@ -97,14 +98,17 @@ def test_drift_for_every_method(method: str, extra: dict, schedule: str, degree:
 
 @pytest.mark.parametrize("degree", [1, "auto"])
 def test_model_free_drift_is_honest_on_gappy_data(degree: object) -> None:
-    """mu = zero on 30 % gaps: few whole-orbit windows, so only the along-track axis is valid
-    and its sigma (~140 nT) is wide; the error stays within it."""
+    """mu = zero on 30 % gaps: orbits with gaps are windows too (the orbit-frame harmonics
+    are subtracted), so the along-track axis is valid, within 35 nT and honest; radial and
+    cross-track stay invalid (their orbit means do not vanish)."""
     sim = _drift_set("earth")
     cfg = EstimationConfig.from_dict({"estimation": {"poly_degree": degree}})
     r = estimate(sim.telemetry, [sim.tle], cfg, method="orbit_geometry")
     err = r.bias_nT - true_bias_at(sim.truth, r.epoch_unix)
     assert r.valid_axes.tolist() == [True, False, False]
     assert abs(err[0]) <= 3.0 * r.sigma_nT[0] + FLOOR_NT
+    assert abs(err[0]) <= 35.0 and r.sigma_nT[0] < 35.0
+    assert r.windows >= 30  # of ~44 orbits (whole orbits without gaps: 5)
 
 
 def test_a_constant_on_drifting_data_is_worse_and_says_so() -> None:
@@ -290,15 +294,18 @@ def test_mtq_regress_keeps_torquer_samples_and_recovers_k(method: str) -> None:
     assert runs["exclude"].regressors["hk_mtq_A"]["valid"] == [False] * 3  # type: ignore[index]
 
 
-def test_orbit_geometry_reports_no_k_and_says_why() -> None:
+def test_orbit_geometry_fits_no_torquer_k_and_says_why() -> None:
+    """The torquer samples stay out of the windows, so the torquer current never varies
+    there: K_mtq is reported invalid, not fitted, and the bias is that without regressors."""
     sim = _torquer_day()
     cfg = EstimationConfig.from_dict({"estimation": {"regressors": ["hk_mtq_A"], "mtq": "regress"}})
     r = estimate(sim.telemetry, [sim.tle], cfg, method="orbit_geometry")
     plain = estimate(sim.telemetry, [sim.tle], EstimationConfig.from_dict({}), "orbit_geometry")
-    assert r.regressors is None
-    note = r.diagnostics["regressors"]
-    assert note["estimated"] is False and "orbital cycle" in note["reason"]
-    assert "excluded" in note["mtq"]
+    assert r.regressors is not None
+    k = r.regressors["hk_mtq_A"]
+    assert k["valid"] == [False] * 3 and k["coefficients"] == [0.0] * 3
+    assert "too little variation" in k["reason"]
+    assert "excluded" in r.diagnostics["regressors"]["mtq"]
     # the torquer samples stay out: the same windows and bias as without regressors
     assert r.samples_used == plain.samples_used
-    assert np.array_equal(r.bias_nT, plain.bias_nT)
+    np.testing.assert_allclose(r.bias_nT, plain.bias_nT, atol=1e-6)  # zero K column
