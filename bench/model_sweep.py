@@ -102,7 +102,7 @@ def draw(seed: int, max_days: int = 3) -> Draw:
 
 
 def config_for(method: str) -> EstimationConfig:
-    own: dict[str, Any] = {"full": True}
+    own: dict[str, Any] = {} if method == "orbit_geometry" else {"full": True}
     if method == "attitude_ls":
         own["time_shift"] = True
     return EstimationConfig.from_dict(

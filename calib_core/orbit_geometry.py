@@ -22,6 +22,7 @@ from ._arrays import BoolArray, FloatArray
 from ._lsq import LsqSolution, solve_with_prior
 from ._model_terms import no_regressors_note, resolved_degree, wald_f_test
 from ._orbit_fp import field_proportional
+from ._orbit_harmonics import M_LAMBDA, N_U
 from ._orbit_regressors import regressors_report, window_regressors
 from ._orbit_windows import MODES, Rows, Window, find_windows, rows_from
 from .context import Context
@@ -402,9 +403,11 @@ def estimate_orbit_geometry(ctx: Context) -> EstimateResult:
                 "start": unix_to_iso(w.start_unix),
                 "end": unix_to_iso(w.end_unix),
                 "samples": w.samples,
+                "coverage": w.coverage,
             }
             for w in used_windows
         ],
+        "orbit_harmonics": _harmonics_diag(windows),
         "field_proportional": fp_diag,
         "orbit_period_s": period,
         "attitude": "quaternions" if ctx.tm.has_quaternions else "nominal",
@@ -422,6 +425,20 @@ def estimate_orbit_geometry(ctx: Context) -> EstimateResult:
             "no whole orbit inside a contiguous single-mode stretch with selected gains"
         )
     return result
+
+
+def _harmonics_diag(windows: list[Window]) -> dict[str, Any]:
+    """Per mode: whether the orbit-frame harmonics were subtracted (docs/methods.md)."""
+    out: dict[str, Any] = {}
+    for mode in sorted({w.mode for w in windows}):
+        fit = next((w.harmonic for w in windows if w.mode == mode and w.harmonic), None)
+        out[mode] = {
+            "used": fit is not None,
+            "harmonics_u_lambda": [N_U, M_LAMBDA],
+            "variance_inflation": None if fit is None else fit.variance_inflation,
+            "grid_points": None if fit is None else int(fit.index.size),
+        }
+    return out
 
 
 def _per_mode(
