@@ -32,11 +32,15 @@ from .frames import gmst_rad
 #: geometric residual is 35 nT with (4, 2), 2 nT with (6, 4), 0.6 nT with (8, 4)
 N_U = 8
 M_LAMBDA = 4
+#: fewer harmonics in lambda tried in turn where M_LAMBDA inflates the bias variance (arcs
+#: shorter than a day: 12 h with gaps take 1, 3 h take 0)
+M_LAMBDAS = (M_LAMBDA, 2, 1, 0)
 #: degree of the time polynomial of the bias inside the harmonic fit
 FIT_DEGREE = 2
-#: the harmonics are used only when they leave the bias determined: the variance of the
-#: constant grows by at most this factor against a fit without them ...
-MAX_VARIANCE_INFLATION = 2.0
+#: the harmonics are used only when they leave the bias determined: the variance of a bias
+#: polynomial coefficient grows by at most this factor against a fit without them (1-day,
+#: 30 %-gap EP data: 2.1 with M_LAMBDA; an unresolvable set of harmonics gives 10^2-10^6) ...
+MAX_VARIANCE_INFLATION = 3.0
 #: ... and the grid holds at least this many points per unknown
 MIN_POINTS_PER_UNKNOWN = 10
 #: an orbit window is used when its data cover at least this fraction of the orbit
@@ -82,6 +86,7 @@ class HarmonicFit:
     #: or one per component; and the pseudo-inverse of each [B_k, H] normal matrix
     bias: list[FloatArray]
     normal_inv: list[FloatArray]
+    m_lambda: int  # harmonics in lambda used
     variance_inflation: float = 0.0
 
     def parts(self, fields: list[FloatArray]) -> list[FloatArray]:
@@ -109,27 +114,33 @@ def fit_design(
     weight: FloatArray,
     T: FloatArray | None,
 ) -> HarmonicFit | None:
-    """The design of one mode's grid (T: (n, 3, 3) body -> frame, None for T = I), or None
-    where the harmonics would not leave the bias determined (too few points, or a variance
-    inflation of the bias polynomial above :data:`MAX_VARIANCE_INFLATION`)."""
+    """The design of one mode's grid (T: (n, 3, 3) body -> frame, None for T = I) with the
+    most harmonics in lambda (:data:`M_LAMBDAS`, fewer on arcs shorter than a day, whose
+    node longitudes the data cannot resolve) that leave the bias determined: at least
+    :data:`MIN_POINTS_PER_UNKNOWN` points per unknown and a variance inflation of the bias
+    polynomial of at most :data:`MAX_VARIANCE_INFLATION`; None when none does."""
     n = t_unix.size
-    p_h = 2 * N_U * (2 * M_LAMBDA + 1)
     n_poly = FIT_DEGREE + 1
-    if n < MIN_POINTS_PER_UNKNOWN * (p_h + 3 * n_poly) or np.ptp(t_unix) <= 0:
+    if n < 2 or np.ptp(t_unix) <= 0:
         return None
     tau = (t_unix - t_unix[-1]) / float(np.ptp(t_unix))
     B0 = weight[:, None] * tau[:, None] ** np.arange(n_poly)[None, :]
-    H = harmonic_columns(angles, N_U, M_LAMBDA)
-    HtH = H.T @ H
-    N0inv = _joint_inverse(B0, H, HtH)
-    inflation = float(np.max(np.diag(N0inv)[:n_poly] / np.diag(np.linalg.inv(B0.T @ B0))))
-    if not np.isfinite(inflation) or inflation > MAX_VARIANCE_INFLATION:
-        return None
-    if T is None:
-        return HarmonicFit(index, weight, H, [B0], [N0inv], inflation)
-    bias = [(T[:, k, :, None] * B0[:, None, :]).reshape(n, -1) for k in range(3)]
-    inv = [_joint_inverse(B, H, HtH) for B in bias]
-    return HarmonicFit(index, weight, H, bias, inv, inflation)
+    B0_inv = np.diag(np.linalg.inv(B0.T @ B0))
+    for m_lambda in M_LAMBDAS:
+        if n < MIN_POINTS_PER_UNKNOWN * (2 * N_U * (2 * m_lambda + 1) + 3 * n_poly):
+            continue
+        H = harmonic_columns(angles, N_U, m_lambda)
+        HtH = H.T @ H
+        N0inv = _joint_inverse(B0, H, HtH)
+        inflation = float(np.max(np.diag(N0inv)[:n_poly] / B0_inv))
+        if not np.isfinite(inflation) or inflation > MAX_VARIANCE_INFLATION:
+            continue
+        if T is None:
+            return HarmonicFit(index, weight, H, [B0], [N0inv], m_lambda, inflation)
+        bias = [(T[:, k, :, None] * B0[:, None, :]).reshape(n, -1) for k in range(3)]
+        inv = [_joint_inverse(B, H, HtH) for B in bias]
+        return HarmonicFit(index, weight, H, bias, inv, m_lambda, inflation)
+    return None
 
 
 def _joint_inverse(B: FloatArray, H: FloatArray, HtH: FloatArray) -> FloatArray:

@@ -22,7 +22,7 @@ from ._arrays import BoolArray, FloatArray
 from ._lsq import LsqSolution, solve_with_prior
 from ._model_terms import no_regressors_note, resolved_degree, wald_f_test
 from ._orbit_fp import field_proportional
-from ._orbit_harmonics import M_LAMBDA, N_U
+from ._orbit_harmonics import N_U
 from ._orbit_regressors import regressors_report, window_regressors
 from ._orbit_windows import MODES, Rows, Window, find_windows, rows_from
 from .context import Context
@@ -434,7 +434,7 @@ def _harmonics_diag(windows: list[Window]) -> dict[str, Any]:
         fit = next((w.harmonic for w in windows if w.mode == mode and w.harmonic), None)
         out[mode] = {
             "used": fit is not None,
-            "harmonics_u_lambda": [N_U, M_LAMBDA],
+            "harmonics_u_lambda": None if fit is None else [N_U, fit.m_lambda],
             "variance_inflation": None if fit is None else fit.variance_inflation,
             "grid_points": None if fit is None else int(fit.index.size),
         }
