@@ -6,7 +6,8 @@ Each run draws (seeded) 1-3 days at 20 s of an EP, SP or mixed schedule with a l
 quadratic drift, a temperature coefficient (+-12 K orbital cycle), a battery-current
 coefficient (+-2 A), a symmetric scale matrix D and a time-tag shift dt, with 10 % gaps, and
 estimates with the full model: ``poly_degree: "auto"``, regressors ``temperature`` and
-``hk_battery_A``, ``full: true`` and, for ``attitude_ls``, ``time_shift: true``. Per valid
+``hk_battery_A``, ``full: true`` and, for ``attitude_ls``, ``time_shift: true``
+(``--methods orbit_geometry``: its defaults with the same regressors and ``"auto"``). Per valid
 parameter it checks honesty, |error| <= 3 sigma + floor (docs/methods.md, "The full sensor
 model": bias at the epoch, every K coefficient, dt), prints each run and the count of dishonest
 runs per parameter, and the largest excess |error| - 3 sigma seen: the floor the sweep itself

@@ -5,7 +5,8 @@ and subtracted, so an orbit with gaps is a window too (docs/methods.md, "orbit_g
 Tolerances: on a 3-day EP set with 30 % gaps and a (40, -40, 40) nT/day drift the model-free
 along-track bias is within 35 nT (the full-model acceptance figure) and honest
 (|error| <= 3 sigma + 5 nT); its geometric residual is below 10 nT (43 nT with whole orbits
-without gaps only). A temperature whose orbit mean varies over days (8 K, 2-day period) with
+without gaps only). A 3-hour arc fits no node-longitude harmonics.
+A temperature whose orbit mean varies over days (8 K, 2-day period) with
 K = (5, -5, 5) nT/K: K within 3 sigma and 1.5 nT/K (zero, along-track) / 0.5 nT/K (igrf, every
 axis), the bias at h_ref honest. A +-12 K orbital cycle: K invalid (not fitted), the bias as
 without the regressor.
@@ -98,16 +99,22 @@ def test_gappy_set_igrf_every_axis() -> None:
     assert np.all(np.abs(err) <= 3.0 * r.sigma_nT + FLOOR_NT)
 
 
-def test_a_short_arc_keeps_whole_orbits_only() -> None:
-    """Three hours hold too few points for the harmonics (10 per unknown): they are not used,
-    and the windows are the whole orbits without gaps, as without them."""
-    sim = simulate(SimulationSpec(start_unix=START, hours=3.0, step_s=10.0, seed=2))
-    r = _run(sim.telemetry, sim)
-    assert r.diagnostics["orbit_harmonics"]["earth"]["used"] is False
-    assert r.windows == 1 and r.diagnostics["window_list"][0]["coverage"] == 1.0
-    err = r.bias_nT - true_bias_at(sim.truth, r.epoch_unix)
-    v = r.valid_axes
-    assert np.all(np.abs(err[v]) <= 3.0 * r.sigma_nT[v] + FLOOR_NT)
+def test_a_short_arc_resolves_no_node_longitude_harmonics() -> None:
+    """Three hours span 45 deg of node longitude: harmonics in lambda would inflate the bias
+    variance (x 10^2-10^6), so only the u profile (M = 0) is fitted; at 60 s cadence there are
+    too few points (10 per unknown) even for that, and the windows are the whole orbits
+    without gaps, as without the series. Honest either way."""
+    for step_s, used in ((10.0, True), (60.0, False)):
+        sim = simulate(SimulationSpec(start_unix=START, hours=3.0, step_s=step_s, seed=2))
+        r = _run(sim.telemetry, sim)
+        diag = r.diagnostics["orbit_harmonics"]["earth"]
+        assert diag["used"] is used
+        if used:
+            assert diag["harmonics_u_lambda"] == [8, 0] and diag["variance_inflation"] <= 3.0
+        assert r.windows == 1 and r.diagnostics["window_list"][0]["coverage"] > 0.999
+        err = r.bias_nT - true_bias_at(sim.truth, r.epoch_unix)
+        v = r.valid_axes
+        assert np.all(np.abs(err[v]) <= 3.0 * r.sigma_nT[v] + FLOOR_NT)
 
 
 @pytest.mark.parametrize(("reference_mean", "tol"), [("zero", 1.5), ("igrf", 0.5)])
