@@ -397,16 +397,7 @@ def estimate_orbit_geometry(ctx: Context) -> EstimateResult:
     result.residual_rms_nT = _residual_rms(ctx, result, used_idx)
     result.diagnostics = {
         **diag_main,
-        "window_list": [
-            {
-                "mode": w.mode,
-                "start": unix_to_iso(w.start_unix),
-                "end": unix_to_iso(w.end_unix),
-                "samples": w.samples,
-                "coverage": w.coverage,
-            }
-            for w in used_windows
-        ],
+        "window_list": _window_list(used_windows),
         "orbit_harmonics": _harmonics_diag(windows),
         "field_proportional": fp_diag,
         "orbit_period_s": period,
@@ -418,13 +409,26 @@ def estimate_orbit_geometry(ctx: Context) -> EstimateResult:
         result.regressors = regressors_report(ctx, reg, k_fit[0], k_fit[1], bool(used_windows))
         if cfg.mtq == "regress":
             result.diagnostics["regressors"] = {"mtq": "torquer samples excluded from windows"}
-    elif cfg.regressors:
+    elif cfg.regressors:  # no window: nothing to fit K on
         result.diagnostics["regressors"] = no_regressors_note(cfg.regressors, cfg.mtq)
     if not used_windows:
         result.diagnostics["reason"] = (
             "no whole orbit inside a contiguous single-mode stretch with selected gains"
         )
     return result
+
+
+def _window_list(windows: list[Window]) -> list[dict[str, Any]]:
+    return [
+        {
+            "mode": w.mode,
+            "start": unix_to_iso(w.start_unix),
+            "end": unix_to_iso(w.end_unix),
+            "samples": w.samples,
+            "coverage": w.coverage,
+        }
+        for w in windows
+    ]
 
 
 def _harmonics_diag(windows: list[Window]) -> dict[str, Any]:
