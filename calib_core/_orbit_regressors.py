@@ -111,3 +111,24 @@ def regressors_report(
             )
         out[name] = entry
     return out
+
+
+def undetermined_report(ctx: Context, reason: str) -> dict[str, Any]:
+    """Every configured regressor reported invalid (no window, or no row kept to fit K on);
+    the reference is the mean of h over the usable samples."""
+    h = ctx.regressor_values[ctx.usable_without_torquer]
+    prior = float(ctx.config.bias_prior_nT)
+    out: dict[str, Any] = {}
+    for r, name in enumerate(ctx.config.regressors):
+        col = h[:, r] if h.size else np.zeros(0)
+        ok = col[np.isfinite(col)]
+        out[name] = {
+            "coefficients": [0.0, 0.0, 0.0],
+            "sigma": [prior, prior, prior],
+            "valid": [False, False, False],
+            "reference": float(np.mean(ok)) if ok.size else 0.0,
+            "std": float(np.std(ok)) if ok.size else 0.0,
+            "unit": "nT per unit of the column (temperature: degC)",
+            "reason": reason,
+        }
+    return out

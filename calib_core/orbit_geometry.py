@@ -20,10 +20,10 @@ from scipy import stats
 
 from ._arrays import BoolArray, FloatArray
 from ._lsq import LsqSolution, solve_with_prior
-from ._model_terms import no_regressors_note, resolved_degree, wald_f_test
+from ._model_terms import resolved_degree, wald_f_test
 from ._orbit_fp import field_proportional
 from ._orbit_harmonics import N_U
-from ._orbit_regressors import regressors_report, window_regressors
+from ._orbit_regressors import regressors_report, undetermined_report, window_regressors
 from ._orbit_windows import MODES, Rows, Window, find_windows, rows_from
 from .context import Context
 from .frames import lvlh_rows, sun_pointing_rows
@@ -409,8 +409,10 @@ def estimate_orbit_geometry(ctx: Context) -> EstimateResult:
         result.regressors = regressors_report(ctx, reg, k_fit[0], k_fit[1], bool(used_windows))
         if cfg.mtq == "regress":
             result.diagnostics["regressors"] = {"mtq": "torquer samples excluded from windows"}
-    elif cfg.regressors:  # no window: nothing to fit K on
-        result.diagnostics["regressors"] = no_regressors_note(cfg.regressors, cfg.mtq)
+    elif cfg.regressors:  # no window or no kept row: nothing to fit K on
+        result.regressors = undetermined_report(
+            ctx, "no window row determines the bias, so none determines K"
+        )
     if not used_windows:
         result.diagnostics["reason"] = (
             "no whole orbit inside a contiguous single-mode stretch with selected gains"
