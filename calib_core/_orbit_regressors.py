@@ -28,7 +28,7 @@ class WindowRegressors:
     names: tuple[str, ...]
     h_ref: FloatArray  # (m,) its unit
     h_std: FloatArray  # (m,) std of the window values
-    h_dev_max: FloatArray  # (m,) largest |window value - h_ref|
+    h_dev_max: FloatArray  # (m,) largest |h - h_ref| of the samples in the windows
     fitted: BoolArray  # (m,)
     u: FloatArray  # (rows, m) normalised (window value - h_ref) / std, 0 where not fitted
 
@@ -61,7 +61,10 @@ def window_regressors(ctx: Context, windows: list[Window], rows: Rows) -> Window
     min_std = np.array([ctx.config.min_std_for(x) for x in names])
     fitted = np.asarray(h_std >= np.maximum(min_std, 1e-12), dtype=bool)
     u = np.where(fitted, dev / np.where(fitted, h_std, 1.0), 0.0)
-    return WindowRegressors(names, h_ref, h_std, np.max(np.abs(dev), axis=0), fitted, u)
+    # the term is applied per sample: its validity is judged over the samples' range of h
+    used = np.unique(np.concatenate([windows[int(i)].sample_index for i in set(rows.window)]))
+    dev_max = np.nanmax(np.abs(h_all[used] - h_ref), axis=0) if used.size else np.zeros(m)
+    return WindowRegressors(names, h_ref, h_std, dev_max, fitted, u)
 
 
 def regressors_report(
