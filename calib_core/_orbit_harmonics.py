@@ -69,10 +69,12 @@ def line_weight(r_km: FloatArray, v_km_s: FloatArray, earth: bool) -> FloatArray
 
 
 def harmonic_columns(angles: FloatArray, n_u: int, m_lambda: int) -> FloatArray:
-    """(n, 2 n_u (2 m_lambda + 1)) cos and sin of n u + m lambda, n >= 1."""
-    nn, mm = np.meshgrid(np.arange(1, n_u + 1), np.arange(-m_lambda, m_lambda + 1))
-    arg = angles[:, :1] * nn.ravel()[None, :] + angles[:, 1:2] * mm.ravel()[None, :]
-    return np.hstack([np.cos(arg), np.sin(arg)])
+    """(n, 2 n_u (2 m_lambda + 1)) cos and sin of n u + m lambda, n >= 1 (m-major, from
+    powers of exp(i u) and exp(i lambda): two complex exponentials per point)."""
+    eu = np.exp(1j * angles[:, 0])[:, None] ** np.arange(1, n_u + 1)[None, :]  # (n, N)
+    el = np.exp(1j * angles[:, 1])[:, None] ** np.arange(-m_lambda, m_lambda + 1)[None, :]
+    z = (el[:, :, None] * eu[:, None, :]).reshape(angles.shape[0], -1)  # (n, (2M+1) N)
+    return np.hstack([z.real, z.imag])
 
 
 @dataclass
