@@ -48,6 +48,13 @@ class Settings(BaseSettings):
     # per-key rate limits ("limits" notation, e.g. "120/minute"; empty: no limit)
     upload_rate_limit: str = Field("120/minute", description="pass uploads per key")
     estimation_rate_limit: str = Field("30/minute", description="estimation requests per key")
+    auth_cache_s: float = Field(
+        2.0,
+        ge=0,
+        le=60,
+        description="seconds a server process keeps a key it has read (0: read at every "
+        "request); a key revoked by another process stops working here within this time",
+    )
     # dashboard sessions
     ui_session_ttl_s: float = Field(8 * 3600.0, gt=0, description="a session's longest life")
     ui_session_idle_s: float = Field(1800.0, gt=0, description="idle time that ends a session")

@@ -3,7 +3,7 @@ and role checks (admin ⊃ operator ⊃ viewer)."""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import AsyncIterator, Awaitable, Callable
 from typing import Annotated
 
 from fastapi import Depends, FastAPI, Query, Request
@@ -22,11 +22,11 @@ from app.api.problems import (
     validation_error_response,
 )
 from app.api.ratelimit import RateLimits
-from app.db.session import write_session
+from app.db.session import open_write_session
 from app.errors import ServiceError
 from app.ids import MAX_ID
 from app.services import scopes
-from app.services.auth import ROLES, Principal, authenticate_request, require
+from app.services.auth import ROLES, KeyCache, Principal, authenticate_request, require
 from app.settings import Settings
 
 _bearer = HTTPBearer(
@@ -49,16 +49,24 @@ def get_sessionmaker(request: Request) -> sessionmaker[Session]:
 _READ_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 
 
-def get_open_session(request: Request) -> Iterator[Session]:
+async def get_open_session(request: Request) -> AsyncIterator[Session]:
     """The request's session: a writer (SQLite ``BEGIN IMMEDIATE``) for every method that may
-    change something, so a read-then-write never meets a stale snapshot (``app.db.session``)."""
+    change something, so a read-then-write never meets a stale snapshot (``app.db.session``).
+
+    Opened on the event loop where that does no I/O (a reader connects at its first query)
+    and closed there when no connection is held; the rest runs in the thread pool."""
     factory = get_sessionmaker(request)
     if request.method in _READ_METHODS:
-        with factory() as session:
-            yield session
+        session = factory()
     else:
-        with write_session(factory) as session:
-            yield session
+        session = await run_in_threadpool(open_write_session, factory)
+    try:
+        yield session
+    finally:
+        if session.in_transaction():
+            await run_in_threadpool(session.close)
+        else:
+            session.close()
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
@@ -67,28 +75,35 @@ SessionFactoryDep = Annotated[sessionmaker[Session], Depends(get_sessionmaker)]
 OpenSessionDep = Annotated[Session, Depends(get_open_session)]
 
 
-def current_principal(
+async def current_principal(
     request: Request,
     creds: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
 ) -> Principal:
-    """The caller, from a short session of its own (so no transaction stays open while a
-    large upload body is read); records the key's last use."""
+    """The caller, from the key cache (app.services.auth.KeyCache) or else a short session of
+    its own in the thread pool (so no transaction stays open while a large upload body is
+    read); records the key's last use."""
     found = getattr(request.state, "principal", None)
     if isinstance(found, Principal):
         return found
-    principal = authenticate_request(
-        get_sessionmaker(request), creds.credentials if creds else None
-    )
+    principal = await _authenticate(request, creds.credentials if creds else None)
     request.state.principal = principal
     scopes.check_path(principal, request.path_params)
     return principal
 
 
+async def _authenticate(request: Request, key: str | None) -> Principal:
+    cache: KeyCache = request.app.state.key_cache
+    found = cache.get(key)
+    if found is not None:
+        return found
+    return await run_in_threadpool(authenticate_request, get_sessionmaker(request), key, cache)
+
+
 CurrentPrincipal = Annotated[Principal, Depends(current_principal)]
 
 
-def require_role(role: str) -> Callable[[Principal], Principal]:
-    def check(principal: CurrentPrincipal) -> Principal:
+def require_role(role: str) -> Callable[[Principal], Awaitable[Principal]]:
+    async def check(principal: CurrentPrincipal) -> Principal:
         return require(principal, role)
 
     check.__name__ = f"require_{role}"
@@ -96,11 +111,11 @@ def require_role(role: str) -> Callable[[Principal], Principal]:
     return check
 
 
-def rate_limited(kind: str) -> Callable[[Request, Principal], None]:
+def rate_limited(kind: str) -> Callable[[Request, Principal], Awaitable[None]]:
     """A dependency counting the call against the caller's ``kind`` rate limit
     (app.api.ratelimit); 429 when over. Resolved before an upload body is read."""
 
-    def check(request: Request, principal: CurrentPrincipal) -> None:
+    async def check(request: Request, principal: CurrentPrincipal) -> None:
         limits: RateLimits = request.app.state.rate_limits
         limits.hit(kind, principal)
 
@@ -122,15 +137,14 @@ def install_auth_first(app: FastAPI) -> None:
     request-validation errors first checks the caller of a route that needs a role and
     answers 401/403 when that fails; else the 422 as usual. Also sets up the rate limits."""
     app.state.rate_limits = RateLimits(app.state.settings)
+    app.state.key_cache = KeyCache(app.state.settings.auth_cache_s)
 
     async def caller_problem(request: Request) -> Response | None:
         route = request.scope.get("route")
         roles = _roles(route.dependant) if isinstance(route, APIRoute) else []
         if roles and not isinstance(getattr(request.state, "principal", None), Principal):
             try:
-                principal = await run_in_threadpool(
-                    authenticate_request, get_sessionmaker(request), _bearer_key(request)
-                )
+                principal = await _authenticate(request, _bearer_key(request))
                 require(principal, max(roles, key=ROLES.index))
                 scopes.check_path(principal, request.path_params)
             except ServiceError as err:
@@ -164,10 +178,11 @@ def _bearer_key(request: Request) -> str | None:
     return (credentials.strip() or None) if scheme.lower() == "bearer" else None
 
 
-def get_session(request: Request, _: CurrentPrincipal) -> Iterator[Session]:
+async def get_session(request: Request, _: CurrentPrincipal) -> AsyncIterator[Session]:
     """:func:`get_open_session` for an authenticated caller: the caller is checked (and its
     last use recorded) before the request's transaction starts."""
-    yield from get_open_session(request)
+    async for session in get_open_session(request):
+        yield session
 
 
 SessionDep = Annotated[Session, Depends(get_session)]

@@ -117,19 +117,26 @@ class RequestContextMiddleware:
             template = route_template(scope)
             method = scope.get("method", "")
             metrics.observe_request(method, template, status[0], duration)
-            principal = scope.get("state", {}).get("principal")
-            _log.info(
-                "%s %s %d",
-                method,
-                template,
-                status[0],
-                extra={
-                    "method": method,
-                    "route": template,
-                    "path": redact(str(scope.get("path", ""))),
-                    "status": status[0],
-                    "duration_ms": round(duration * 1000.0, 3),
-                    "request_id": rid,
-                    "key": getattr(principal, "name", None),
-                },
-            )
+            if _log.isEnabledFor(logging.INFO):
+                _access_log(scope, method, template, status[0], duration, rid)
+
+
+def _access_log(
+    scope: Scope, method: str, template: str, status: int, duration: float, rid: str
+) -> None:
+    principal = scope.get("state", {}).get("principal")
+    _log.info(
+        "%s %s %d",
+        method,
+        template,
+        status,
+        extra={
+            "method": method,
+            "route": template,
+            "path": redact(str(scope.get("path", ""))),
+            "status": status,
+            "duration_ms": round(duration * 1000.0, 3),
+            "request_id": rid,
+            "key": getattr(principal, "name", None),
+        },
+    )

@@ -120,13 +120,23 @@ def write_session(factory: sessionmaker[Session]) -> Iterator[Session]:
     Every later transaction of the session (after a commit) starts as a writer too. On
     PostgreSQL this is an ordinary session: callers lock rows with ``SELECT ... FOR UPDATE``.
     """
+    with open_write_session(factory) as session:
+        yield session
+
+
+def open_write_session(factory: sessionmaker[Session]) -> Session:
+    """The session of :func:`write_session`, its transaction begun; the caller closes it."""
     bind = factory.kw.get("bind")
     if not isinstance(bind, Engine):
         raise TypeError("write_session needs a sessionmaker bound to an Engine")
     # every transaction of this session (also those after a commit) starts as a writer
-    with factory(bind=bind.execution_options(**WRITER)) as session:
+    session = factory(bind=bind.execution_options(**WRITER))
+    try:
         session.connection()  # BEGIN (IMMEDIATE) now: the lock is held from the first read
-        yield session
+    except BaseException:
+        session.close()
+        raise
+    return session
 
 
 def is_postgres(session: Session) -> bool:

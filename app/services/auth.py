@@ -12,11 +12,13 @@ import hashlib
 import logging
 import os
 import secrets
+import threading
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from sqlalchemy import func, select, update
+from sqlalchemy import bindparam, func, select, update
 from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -139,28 +141,84 @@ def _record_use(factory: sessionmaker[Session], key_id: int, last: dt.datetime |
         _log.warning("last use of key %s not recorded: %s", key_id, exc.__class__.__name__)
 
 
-def authenticate_request(factory: sessionmaker[Session], key: str | None) -> Principal:
-    """:func:`authenticate` in a short session of its own, recording the key's last use.
+#: the key (by hash) joined with its spacecraft: one row per spacecraft the key is limited to,
+#: or one with a NULL spacecraft; built once (its compiled form is cached by SQLAlchemy)
+_KEY_QUERY = (
+    select(
+        ApiKey.id,
+        ApiKey.name,
+        ApiKey.role,
+        ApiKey.revoked_at,
+        ApiKey.last_used_at,
+        KeySpacecraft.spacecraft_id,
+    )
+    .outerjoin(KeySpacecraft, KeySpacecraft.key_id == ApiKey.id)
+    .where(ApiKey.key_sha256 == bindparam("key_sha256"))
+)
 
-    One query per request (the key joined with its spacecraft), read at every request so that
-    a revocation takes effect at once in every process; no cache."""
+#: bumped when a key is revoked (keys are otherwise immutable): every cached principal of this
+#: process read before the bump is discarded
+_generation = [0]
+
+
+def keys_changed() -> None:
+    """Invalidate every :class:`KeyCache` of this process (call after the change committed)."""
+    _generation[0] += 1
+
+
+class KeyCache:
+    """Principals of recently seen keys, by key hash, for ``ttl_s`` seconds (0: no cache).
+
+    A revocation committed by this process empties it at once
+    (:func:`keys_changed`); one made by another process (another ``magbias serve``, the
+    ``magbias apikey revoke`` command) takes effect here within ``ttl_s``. Unknown and revoked
+    keys are never cached. ``ttl_s`` stays under LAST_USED_RESOLUTION_S, so each key's last use
+    is still recorded to the minute."""
+
+    MAX_ENTRIES = 4096
+
+    def __init__(self, ttl_s: float) -> None:
+        self.ttl_s = min(float(ttl_s), LAST_USED_RESOLUTION_S)
+        self._entries: dict[str, tuple[Principal, float, int]] = {}
+        self._lock = threading.Lock()
+
+    def get(self, key: str | None) -> Principal | None:
+        """The cached principal of ``key``, or None (look it up)."""
+        if not key or self.ttl_s <= 0:
+            return None
+        found = self._entries.get(hash_key(key))
+        if found is None:
+            return None
+        principal, expires, generation = found
+        if generation != _generation[0] or time.monotonic() >= expires:
+            return None
+        return principal
+
+    def put(self, key_sha256: str, principal: Principal, generation: int) -> None:
+        """Keep ``principal``, read while the generation was ``generation``."""
+        if self.ttl_s <= 0:
+            return
+        with self._lock:
+            if len(self._entries) >= self.MAX_ENTRIES:
+                self._entries.clear()
+            self._entries[key_sha256] = (principal, time.monotonic() + self.ttl_s, generation)
+
+
+def authenticate_request(
+    factory: sessionmaker[Session], key: str | None, cache: KeyCache | None = None
+) -> Principal:
+    """:func:`authenticate` in a short connection of its own, recording the key's last use.
+
+    One query (the key joined with its spacecraft), unless ``cache`` holds the key; see
+    :class:`KeyCache` for when a revocation takes effect."""
     if not key:
         raise UnauthorizedError("an API key is required: send 'Authorization: Bearer <key>'")
-    # one row per spacecraft the key is limited to, or one with a NULL spacecraft
-    query = (
-        select(
-            ApiKey.id,
-            ApiKey.name,
-            ApiKey.role,
-            ApiKey.revoked_at,
-            ApiKey.last_used_at,
-            KeySpacecraft.spacecraft_id,
-        )
-        .outerjoin(KeySpacecraft, KeySpacecraft.key_id == ApiKey.id)
-        .where(ApiKey.key_sha256 == hash_key(key))
-    )
+    if cache is not None and (hit := cache.get(key)) is not None:
+        return hit
+    generation = _generation[0]  # before the read: a revocation committed after it discards it
+    digest = hash_key(key)
     with factory() as session:
-        rows = session.execute(query).all()
+        rows = session.connection().execute(_KEY_QUERY, {"key_sha256": digest}).all()
     if not rows or rows[0].revoked_at is not None:
         raise UnauthorizedError("unknown or revoked API key")
     first = rows[0]
@@ -169,6 +227,8 @@ def authenticate_request(factory: sessionmaker[Session], key: str | None) -> Pri
         key_id=int(first.id), name=first.name, role=first.role, spacecraft_ids=limited or None
     )
     _record_use(factory, principal.key_id, first.last_used_at)
+    if cache is not None:
+        cache.put(digest, principal, generation)
     return principal
 
 
@@ -208,6 +268,7 @@ def revoke_key(session: Session, key_id: int, *, force: bool = False) -> ApiKey:
     rec.revoked_at = utcnow()
     end_key_sessions(session, rec.id)
     session.commit()
+    keys_changed()
     return rec
 
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Callable, Collection, Iterable, Sequence
 from typing import Any
 
-from sqlalchemy import JSON, case, delete, select, type_coerce
+from sqlalchemy import JSON, bindparam, case, delete, select, type_coerce
 from sqlalchemy.orm import Session
 
 from app.db.current_models import CURRENT_SLOTS, CurrentBiasSlot
@@ -88,13 +88,13 @@ def rebuild(session: Session, spacecraft_ids: Collection[int] | None = None) -> 
     return len(seen)
 
 
-def _slot_rows(session: Session, spacecraft_ids: Iterable[int]) -> Sequence[Any]:
-    """The slots of these spacecraft joined to their estimates (the full result only for the
-    ``latest`` slot)."""
+def _slot_query() -> Any:
+    """The slots of the spacecraft ``:ids`` (an expanding parameter) joined to their
+    estimates (the full result only for the ``latest`` slot)."""
     result = type_coerce(
         case((CurrentBiasSlot.slot == "latest", Estimate.result), else_=None), JSON
     )
-    q = (
+    return (
         select(
             CurrentBiasSlot.spacecraft_id,
             CurrentBiasSlot.slot,
@@ -108,9 +108,17 @@ def _slot_rows(session: Session, spacecraft_ids: Iterable[int]) -> Sequence[Any]
             result.label("result"),
         )
         .join(Estimate, Estimate.id == CurrentBiasSlot.estimate_id)
-        .where(CurrentBiasSlot.spacecraft_id.in_(list(spacecraft_ids)))
+        .where(CurrentBiasSlot.spacecraft_id.in_(bindparam("ids", expanding=True)))
     )
-    return session.execute(q).all()
+
+
+#: built once: the read of the current bias is the most frequent query of the API
+_SLOT_QUERY = _slot_query()
+
+
+def _slot_rows(session: Session, spacecraft_ids: Iterable[int]) -> Sequence[Any]:
+    """The slot rows of these spacecraft (one query, Core: no ORM entities)."""
+    return session.connection().execute(_SLOT_QUERY, {"ids": list(spacecraft_ids)}).all()
 
 
 def _compose(spacecraft_id: int, by_slot: dict[str, Any]) -> dict[str, Any]:

@@ -69,7 +69,7 @@ def fetch(session: Session, where: Sequence[Any], limit: int | None) -> list[Any
     q = select(*_COLUMNS).where(*where).order_by(Estimate.epoch_unix, Estimate.id)
     if limit is not None:
         q = q.limit(limit)
-    return list(session.execute(q).all())
+    return list(session.connection().execute(q).all())
 
 
 def render(rows: Sequence[Any]) -> bytes:

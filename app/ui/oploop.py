@@ -22,6 +22,7 @@ from app.db.queue import list_jobs
 from app.db.session import write_session
 from app.errors import InvalidInputError, ServiceError
 from app.event_types import check_event_types
+from app.ids import MAX_ID, Id
 from app.services import approvals as ap_svc
 from app.services import audit as audit_svc
 from app.services import events as ev_svc
@@ -67,15 +68,19 @@ async def _form(request: Request) -> dict[str, str] | None:
 
 def _int_field(form: dict[str, str], name: str) -> int:
     try:
-        return int(form.get(name, ""))
+        value = int(form.get(name, ""))
     except ValueError:
+        value = 0
+    if not 1 <= value <= MAX_ID:
         raise InvalidInputError(
-            f"{name} must be an integer", errors=[{"field": f"form.{name}", "message": "integer"}]
-        ) from None
+            f"{name} must be a positive 64-bit integer",
+            errors=[{"field": f"form.{name}", "message": "a positive 64-bit integer"}],
+        )
+    return value
 
 
 @router.post("/spacecraft/{spacecraft_id}/approvals", response_class=HTMLResponse)
-async def approve(request: Request, spacecraft_id: int, user: User) -> Response:
+async def approve(request: Request, spacecraft_id: Id, user: User) -> Response:
     form = await _form(request)
     bad = _form_problem(request, user, form)
     if bad is not None or form is None:
@@ -97,7 +102,7 @@ async def approve(request: Request, spacecraft_id: int, user: User) -> Response:
     "/spacecraft/{spacecraft_id}/approvals/{approval_id}/uplink", response_class=HTMLResponse
 )
 async def mark_uplinked(
-    request: Request, spacecraft_id: int, approval_id: int, user: User
+    request: Request, spacecraft_id: Id, approval_id: Id, user: User
 ) -> Response:
     form = await _form(request)
     bad = _form_problem(request, user, form)
@@ -129,7 +134,7 @@ async def mark_uplinked(
 
 
 @router.get("/spacecraft/{spacecraft_id}/jobs", response_class=HTMLResponse)
-def jobs_fragment(request: Request, spacecraft_id: int, user: User) -> Response:
+def jobs_fragment(request: Request, spacecraft_id: Id, user: User) -> Response:
     try:
         with request.app.state.sessionmaker() as s:
             sc_svc.get(s, spacecraft_id)

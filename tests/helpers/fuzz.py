@@ -90,7 +90,16 @@ def _fuzz_operation(
         params = case.path_parameters or {}
         if operation.label == "DELETE /api/v1/keys/{key_id}" and params.get("key_id") == keep_key:
             params["key_id"] = keep_key + 1_000_000  # the fuzzer's own key stays usable
-        response = case.call(headers=headers)
+        try:
+            response = case.call(headers=headers)
+        except Exception as exc:  # an unhandled error in the app: a client would get a 500
+            report.cases += 1
+            report.by_status[500] = report.by_status.get(500, 0) + 1
+            report.failures.append(
+                f"{operation.label} [{mode.value}] unhandled {type(exc).__name__}: "
+                f"{str(exc)[:200]} (path {params}, query {case.query})"
+            )
+            return
         report.cases += 1
         report.by_status[response.status_code] = report.by_status.get(response.status_code, 0) + 1
         try:

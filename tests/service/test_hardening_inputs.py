@@ -8,9 +8,12 @@ from typing import Any
 
 import pytest
 from fastapi import FastAPI
+from fastapi.routing import APIRoute
 from fastapi.testclient import TestClient
 
 from app.db.models import Spacecraft
+from app.ui.oploop import router as oploop_router
+from app.ui.routes import router as ui_router
 from calib_core import timeutil
 from tests.helpers.api import problem_of
 from tests.helpers.factories import make_telemetry, spacecraft_payload, telemetry_json
@@ -74,6 +77,45 @@ def test_largest_offset_and_filter_answer_empty_pages(
     assert r.status_code == 200 and r.json() == [] and r.headers["X-Total-Count"] == "1"
     r = client.get(f"{API}/jobs", params={"spacecraft_id": BEYOND_INT32}, headers=admin)
     assert r.status_code == 200 and r.json() == []
+
+
+def _id_routes(app: FastAPI) -> list[tuple[str, str, list[str]]]:
+    """(method, path template, id parameters) of every operation of the OpenAPI document and
+    every dashboard route with an id in its path."""
+    out = []
+    for path, ops in app.openapi()["paths"].items():
+        for method, op in ops.items():
+            ids = [
+                p["name"]
+                for p in op.get("parameters", [])
+                if p["in"] == "path" and p["name"].endswith("_id")
+            ]
+            out += [(method.upper(), path, ids)] if ids else []
+    for route in [*ui_router.routes, *oploop_router.routes]:
+        if isinstance(route, APIRoute):
+            ids = [p.name for p in route.dependant.path_params if p.name.endswith("_id")]
+            out += [(m, route.path, ids) for m in sorted(route.methods) if ids]
+    return out
+
+
+def test_every_path_id_beyond_64_bits_is_422_naming_it(
+    app: FastAPI, client: TestClient, admin: dict[str, str], keys: dict[str, str]
+) -> None:
+    """Every route, API and dashboard (signed in), answers a path id past 64 bits with 422
+    naming that parameter (an unbounded one reached the database: 500 on SQLite)."""
+    routes = _id_routes(app)
+    assert any(p.endswith("/series") for _, p, _ in routes)  # the list is not empty
+    assert login(client, keys["admin"]).status_code == 303
+    for method, template, ids in routes:
+        for name in ids:
+            url = template
+            for other in ids:
+                url = url.replace("{" + other + "}", str(TOO_BIG if other == name else 1))
+            body = None if method in ("GET", "DELETE") else {}
+            r = client.request(method, url, headers=admin, json=body)
+            assert r.status_code == 422, (method, url, r.status_code, r.text[:200])
+            if r.headers["content-type"].startswith("application/problem+json"):
+                assert f"path.{name}" in _fields(r.json()), (method, url, r.text[:300])
 
 
 def test_ids_are_64_bit_in_the_database(

@@ -9,6 +9,7 @@ from fastapi import APIRouter, Query
 from app.api.deps import SessionDep, SessionFactoryDep, Viewer
 from app.api.params import parse_time
 from app.api.problems import problem_responses
+from app.ids import Id
 from app.services import series as svc
 
 router = APIRouter(prefix="/spacecraft/{spacecraft_id}/series", tags=["corrected"])
@@ -60,7 +61,7 @@ _EXAMPLE = {
     },
 )
 def get_series(
-    spacecraft_id: int,
+    spacecraft_id: Id,
     session: SessionDep,
     factory: SessionFactoryDep,
     _: Viewer,
