@@ -32,7 +32,7 @@ from .constants import SECONDS_PER_DAY
 from .context import EstimationInputError, reference_field_mag_nT
 from .ephemeris import make_tle, propagate, raan_for_ltan_deg, sun_synchronous_inclination_deg
 from .estimate import Comparison, applicable_methods, estimate, estimate_all
-from .igrf import dipole_axis_ecef, igrf_ecef, igrf_spherical, igrf_teme
+from .igrf import dipole_axis_ecef, igrf_ecef, igrf_spherical, igrf_teme, set_igrf_threads
 from .oem import Oem, OemError, OemSegment, oem_from_teme, parse_oem, write_oem_kvn
 from .omm import (
     OmmElements,
@@ -157,6 +157,7 @@ __all__ = [
     "regressor_part_nT",
     "schedule_for",
     "select_quiet",
+    "set_igrf_threads",
     "simulate",
     "storm_amplitude_nT",
     "storm_indices",

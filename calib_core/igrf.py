@@ -36,7 +36,7 @@ from .timeutil import decimal_year
 
 IntArray = NDArray[np.intp]
 
-__all__ = ["dipole_axis_ecef", "igrf_ecef", "igrf_spherical", "igrf_teme"]
+__all__ = ["dipole_axis_ecef", "igrf_ecef", "igrf_spherical", "igrf_teme", "set_igrf_threads"]
 
 _CHUNK = 4096  # most points per chunk: amortises numpy call overhead; ~16 MB of work arrays
 # columns per BLAS call: small enough for OpenBLAS's single-threaded path (4x faster here)
@@ -290,16 +290,32 @@ def _cartesian_chunk(
 
 
 _executor_lock = threading.Lock()
+#: threads of a large synthesis; None: one per core (:func:`set_igrf_threads`)
+_threads: list[int | None] = [None]
+
+
+def set_igrf_threads(n: int | None) -> None:
+    """The threads a synthesis of more than one chunk of points may use: ``n`` (1: only the
+    calling thread), or None for one per core (the default). A process that runs one job per
+    core (a job worker) sets 1, as it limits its BLAS threads."""
+    if n is not None and n < 1:
+        raise ValueError(f"igrf threads must be >= 1 or None, got {n}")
+    _threads[0] = n
+
+
+def _cores() -> int:
+    return _threads[0] or os.cpu_count() or 1
 
 
 @functools.cache
-def _executor() -> ThreadPoolExecutor:
-    return ThreadPoolExecutor(max_workers=os.cpu_count() or 1, thread_name_prefix="igrf")
+def _executor(n_threads: int) -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(max_workers=n_threads, thread_name_prefix="igrf")
 
 
 def _for_chunks(n_points: int, task: Callable[[int, int], None]) -> None:
-    """Run task(i0, i1) over equal chunks of at most _CHUNK points, on all cores if > 1 chunk."""
-    cores = os.cpu_count() or 1
+    """Run task(i0, i1) over equal chunks of at most _CHUNK points, on all allowed cores
+    (:func:`set_igrf_threads`) if > 1 chunk."""
+    cores = _cores()
     n_chunks = -(-n_points // _CHUNK)
     if n_chunks > 1 and cores > 1:
         n_chunks = -(-n_chunks // cores) * cores  # a multiple of the cores, for balance
@@ -307,7 +323,7 @@ def _for_chunks(n_points: int, task: Callable[[int, int], None]) -> None:
     bounds = [(i, min(i + size, n_points)) for i in range(0, n_points, max(size, 1))]
     if len(bounds) > 1 and cores > 1:
         with _executor_lock:
-            pool = _executor()
+            pool = _executor(cores)
         list(pool.map(lambda b: task(*b), bounds))
     else:
         for i0, i1 in bounds:

@@ -1,9 +1,10 @@
 """Worker processes and their BLAS threads.
 
-Each estimation job is numpy/scipy work that OpenBLAS (or MKL) would spread over every core.
-Several workers on one machine then oversubscribe the cores and run slower together than one
-alone, so each worker process limits its BLAS pools (``MAGBIAS_WORKER_BLAS_THREADS``, default
-1) and a machine runs about one worker per core (``magbias worker --concurrency N``).
+Each estimation job is numpy/scipy work that OpenBLAS (or MKL) and calib_core's IGRF
+synthesis would spread over every core. Several workers on one machine then oversubscribe the
+cores and run slower together than one alone, so each worker process limits its BLAS pools
+and IGRF threads (``MAGBIAS_WORKER_BLAS_THREADS``, default 1) and a machine runs about one
+worker per core (``magbias worker --concurrency N``).
 """
 
 from __future__ import annotations
@@ -31,12 +32,16 @@ BLAS_ENV = (
 
 
 def limit_blas_threads(n: int) -> list[dict[str, Any]]:
-    """Limit the BLAS and OpenMP thread pools of this process to ``n`` threads (threadpoolctl);
-    returns the pools as threadpoolctl sees them afterwards."""
+    """Limit the BLAS and OpenMP thread pools of this process to ``n`` threads (threadpoolctl),
+    and calib_core's own IGRF threads with them; returns the pools as threadpoolctl sees them
+    afterwards."""
     import numpy  # noqa: F401  (load the BLAS numpy links before limiting it)
     from threadpoolctl import threadpool_info, threadpool_limits
 
+    from calib_core import set_igrf_threads
+
     threadpool_limits(limits=n)
+    set_igrf_threads(n)
     pools: list[dict[str, Any]] = threadpool_info()
     _log.info(
         "BLAS threads limited to %d: %s",

@@ -69,7 +69,9 @@ def strategy_from(settings: Settings) -> RetryStrategy:
 
 
 class _Heartbeat(threading.Thread):
-    """Extends the lease of one job until stopped; sets ``lost`` if the lease was lost."""
+    """Extends the lease of one job until stopped, and writes the job's progress messages
+    (:meth:`report`) as they come, so that the job's own thread never waits for the database;
+    sets ``lost`` if the lease was lost."""
 
     def __init__(
         self,
@@ -82,11 +84,34 @@ class _Heartbeat(threading.Thread):
         self.factory, self.job, self.lease_s, self.every_s = factory, job, lease_s, every_s
         self.done = threading.Event()
         self.lost = threading.Event()
+        self._kick = threading.Event()
+        self._pending: str | None = None
+
+    def report(self, message: str) -> None:
+        """Record ``message`` as the job's progress (soon, from this thread; a newer message
+        replaces one not yet written)."""
+        self._pending = message
+        self._kick.set()
+
+    def stop(self) -> None:
+        self.done.set()
+        self._kick.set()
 
     def run(self) -> None:
-        while not self.done.wait(self.every_s):
+        due = time.monotonic() + self.every_s
+        while True:
+            self._kick.wait(max(0.0, due - time.monotonic()))
+            self._kick.clear()
+            if self.done.is_set():
+                return
+            message, self._pending = self._pending, None
+            if message is None and time.monotonic() < due:
+                continue
+            due = time.monotonic() + self.every_s
             try:
-                if not queue.heartbeat(self.factory, self.job, lease_s=self.lease_s):
+                if not queue.heartbeat(
+                    self.factory, self.job, lease_s=self.lease_s, progress=message
+                ):
                     self.lost.set()
                     _log.warning(
                         "lease lost", extra={"job_id": self.job.id, "worker_id": self.job.worker_id}
@@ -198,10 +223,7 @@ class Worker:
 
         def progress(msg: str) -> None:
             _log.info("job progress: %s", msg, extra=self._extra(job))
-            try:
-                queue.heartbeat(self.factory, job, lease_s=self.settings.job_lease_s, progress=msg)
-            except Exception as exc:
-                _log.warning("progress not recorded: %s", exc, extra=self._extra(job))
+            beat.report(msg)
 
         ctx = TaskContext(factory=self.factory, job=job, settings=self.settings, progress=progress)
         runner = threading.Thread(
@@ -209,7 +231,7 @@ class Worker:
         )
         runner.start()
         finished = self._wait(runner)
-        beat.done.set()
+        beat.stop()
         beat.join(timeout=self.settings.job_lease_s)
         if not finished:
             released = queue.release(self.factory, job)

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import datetime as dt
 import math
+import os
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from calib_core import igrf, igrf_ecef, igrf_spherical, igrf_teme, iso_to_unix
+from calib_core import igrf, igrf_ecef, igrf_spherical, igrf_teme, iso_to_unix, set_igrf_threads
 from calib_core.frames import ecef_to_teme, teme_to_ecef
 from calib_core.timeutil import decimal_year
 
@@ -252,3 +254,44 @@ def test_dates_outside_the_model_raise() -> None:
         igrf_teme(xyz, float("nan"))
     with pytest.raises(ValueError, match="centre"):
         igrf_ecef(np.zeros(3), end)
+
+
+_THREADS_PROBE = """
+import threading, numpy as np
+from calib_core import igrf_teme, set_igrf_threads
+n = {n}
+if n:
+    set_igrf_threads(n)
+rng = np.random.default_rng(3)
+u = rng.normal(size=(50_000, 3))
+r = 6371.2 * 1.1 * u / np.linalg.norm(u, axis=1)[:, None]
+t = 1.7e9 + rng.uniform(0, 86400, 50_000)
+b = igrf_teme(r, t)
+np.save({out!r}, b)
+print(sum(th.name.startswith("igrf") for th in threading.enumerate()))
+"""
+
+
+def test_igrf_threads_can_be_limited_to_the_calling_thread(tmp_path: Path) -> None:
+    """With ``set_igrf_threads(1)`` (what a job worker sets) a large synthesis starts no
+    thread and gives the field of the default, multi-threaded run (rounding only)."""
+    import subprocess
+    import sys
+
+    counts = {}
+    for n in (0, 1):
+        out = tmp_path / f"b{n}.npy"
+        run = subprocess.run(
+            [sys.executable, "-c", _THREADS_PROBE.format(n=n, out=str(out))],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        counts[n] = int(run.stdout.strip())
+    assert counts[1] == 0
+    if (os.cpu_count() or 1) > 1:
+        assert counts[0] >= 2  # the default spreads the chunks over the cores
+    default, single = np.load(tmp_path / "b0.npy"), np.load(tmp_path / "b1.npy")
+    assert np.abs(single - default).max() <= SAME_MODEL_TOL_NT
+    with pytest.raises(ValueError):
+        set_igrf_threads(0)

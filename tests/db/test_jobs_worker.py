@@ -10,9 +10,12 @@ from collections.abc import Callable
 from typing import Any
 
 import pytest
+from sqlalchemy import select
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.db import queue
+from app.db.jobs_models import Job
+from app.db.session import write_session
 from app.jobs.tasks import StoreFn, TaskContext
 from app.jobs.worker import Worker
 from app.settings import Settings
@@ -304,3 +307,45 @@ def test_a_brief_database_outage_while_completing_does_not_lose_the_result(
     assert calls["n"] == 3
     assert j.status == "succeeded" and j.attempts == 1  # not a second attempt
     assert j.result == {"value": 42}
+
+
+def test_progress_is_written_while_the_task_runs_without_waiting_for_it(
+    sessions: sessionmaker[Session], db_url: str
+) -> None:
+    """``ctx.progress`` returns at once, however busy the database (the heartbeat thread
+    writes it): with the job row locked by another transaction the task goes on, and the
+    message is in the row, while the task still runs, once the lock is gone."""
+    jid = enqueue(sessions)
+    started, go, release = threading.Event(), threading.Event(), threading.Event()
+    timings: list[float] = []
+
+    def reporting(ctx: TaskContext) -> StoreFn:
+        started.set()
+        assert go.wait(10.0)
+        t0 = time.perf_counter()
+        ctx.progress("first half")
+        ctx.progress("second half")
+        timings.append(time.perf_counter() - t0)
+        assert release.wait(10.0)
+        return lambda s: {"value": 1}
+
+    settings = fast_settings(db_url, job_lease_s=120.0, job_heartbeat_s=60.0)
+    w = Worker(sessions, settings, tasks={"t": reporting})
+    runner = threading.Thread(target=w.run_once)
+    runner.start()
+    try:
+        assert started.wait(10.0)
+        with write_session(sessions) as blocker:  # SQLite: the write lock; PostgreSQL: the row
+            blocker.execute(select(Job.id).where(Job.id == jid).with_for_update()).all()
+            go.set()
+            wait_for(lambda: bool(timings), timeout_s=5.0)
+            assert timings[0] < 0.5  # two messages, no wait for the lock
+            blocker.rollback()
+        wait_for(lambda: job(sessions, jid).progress == "second half", timeout_s=10.0)
+        assert job(sessions, jid).status == "running"
+    finally:
+        go.set()
+        release.set()
+        runner.join(40.0)
+    j = job(sessions, jid)
+    assert (j.status, j.progress, j.result) == ("succeeded", "done", {"value": 1})
