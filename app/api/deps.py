@@ -4,6 +4,7 @@ and role checks (admin ⊃ operator ⊃ viewer)."""
 from __future__ import annotations
 
 from collections.abc import AsyncIterator, Awaitable, Callable
+from contextlib import asynccontextmanager
 from typing import Annotated
 
 from fastapi import Depends, FastAPI, Query, Request
@@ -49,7 +50,8 @@ def get_sessionmaker(request: Request) -> sessionmaker[Session]:
 _READ_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 
 
-async def get_open_session(request: Request) -> AsyncIterator[Session]:
+@asynccontextmanager
+async def _request_session(request: Request) -> AsyncIterator[Session]:
     """The request's session: a writer (SQLite ``BEGIN IMMEDIATE``) for every method that may
     change something, so a read-then-write never meets a stale snapshot (``app.db.session``).
 
@@ -67,6 +69,13 @@ async def get_open_session(request: Request) -> AsyncIterator[Session]:
             await run_in_threadpool(session.close)
         else:
             session.close()
+
+
+async def get_open_session(request: Request) -> AsyncIterator[Session]:
+    """The request's session (:func:`_request_session`), closed when the request ends, also
+    when the endpoint raised."""
+    async with _request_session(request) as session:
+        yield session
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
@@ -181,7 +190,7 @@ def _bearer_key(request: Request) -> str | None:
 async def get_session(request: Request, _: CurrentPrincipal) -> AsyncIterator[Session]:
     """:func:`get_open_session` for an authenticated caller: the caller is checked (and its
     last use recorded) before the request's transaction starts."""
-    async for session in get_open_session(request):
+    async with _request_session(request) as session:
         yield session
 
 

@@ -1,6 +1,7 @@
 """The per-process key cache (app.services.auth.KeyCache): a key revoked through this process
 is refused at the next request; one revoked by another process within ``auth_cache_s``; a
-cached key needs no query; unknown keys are never cached; last use is still recorded."""
+cached key needs no query; unknown keys are never cached; last use is still recorded; the
+request session is closed also when the endpoint fails."""
 
 from __future__ import annotations
 
@@ -109,3 +110,21 @@ def test_a_cached_key_costs_no_query_and_unknown_keys_are_not_cached(db_url: str
 def test_cache_time_is_capped_by_the_last_use_resolution() -> None:
     assert KeyCache(3600.0).ttl_s == 60.0
     assert KeyCache(0.0).get("mbk_anything") is None
+
+
+def test_the_request_session_is_closed_when_the_endpoint_fails(db_url: str) -> None:
+    """The connection a failing request used is back in the pool when its answer is sent
+    (reads and writes; the session dependency closes it also on an exception)."""
+    app = _app(db_url, 2.0)
+    _, admin = _key(app, "admin", "admin")
+    pool = app.state.engine.pool
+    with TestClient(app) as c:
+        for _ in range(3):
+            r = c.get(f"{API}/spacecraft/999999/bias/current", headers=bearer(admin))
+            problem_of(r, 404)  # raised after the slots were read
+            assert pool.checkedout() == 0
+            r = c.patch(f"{API}/spacecraft/999999", json={"name": "x"}, headers=bearer(admin))
+            problem_of(r, 404)
+            assert pool.checkedout() == 0
+        assert c.get(f"{API}/spacecraft", headers=bearer(admin)).status_code == 200
+        assert pool.checkedout() == 0
