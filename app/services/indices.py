@@ -82,6 +82,13 @@ def _number(text: str, row: int, field: str) -> float:
 
 def _parse_csv(kind: str, text: str) -> ParsedIndex:
     reader = csv.reader(io.StringIO(text))
+    try:
+        return _parse_csv_rows(kind, reader)
+    except csv.Error as exc:  # e.g. a lone carriage return inside a line
+        raise _fail(reader.line_num, "row", f"not valid CSV: {exc}") from None
+
+
+def _parse_csv_rows(kind: str, reader: Any) -> ParsedIndex:
     header = next(reader, None)
     if header is None or [h.strip().lower() for h in header] != ["time", "value"]:
         raise _fail(1, "header", "the first line must be the header 'time,value'")

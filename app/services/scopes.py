@@ -20,6 +20,7 @@ from sqlalchemy.orm import Session
 from app.db.models import Spacecraft
 from app.db.oploop_models import KeySpacecraft
 from app.errors import InvalidInputError, NotFoundError
+from app.text_rules import name_problem
 
 
 def spacecraft_of_key(session: Session, key_id: int) -> frozenset[int] | None:
@@ -39,6 +40,13 @@ def resolve_names(session: Session, names: Sequence[str], role: str) -> list[int
             "whole fleet); use operator or viewer",
             errors=[{"field": "body.spacecraft", "message": "not allowed with role admin"}],
         )
+    for i, name in enumerate(names):
+        problem = name_problem(name.strip())
+        if problem is not None:  # no spacecraft has such a name (nor could the database hold it)
+            raise InvalidInputError(
+                f"spacecraft[{i}]: {problem}",
+                errors=[{"field": f"body.spacecraft[{i}]", "message": problem}],
+            )
     wanted = list(dict.fromkeys(n.strip() for n in names))
     rows = session.execute(
         select(Spacecraft.name, Spacecraft.id).where(Spacecraft.name.in_(wanted))

@@ -55,7 +55,10 @@ def _csv_header(body: bytes) -> list[str]:
         text = first.decode("utf-8").rstrip("\r")
     except UnicodeDecodeError:
         raise PassValidationError("the CSV header is not valid UTF-8", line=1) from None
-    fields = next(csv.reader([text]), [])
+    try:
+        fields = next(csv.reader([text]), [])
+    except csv.Error as exc:  # a carriage return inside the header line
+        raise PassValidationError(f"the CSV header is not valid CSV: {exc}", line=1) from None
     if not fields or all(f == "" for f in fields):
         raise PassValidationError(
             "a CSV header row naming the columns is required on line 1 "

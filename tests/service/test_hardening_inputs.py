@@ -10,13 +10,14 @@ import pytest
 from fastapi import FastAPI
 from fastapi.routing import APIRoute
 from fastapi.testclient import TestClient
+from sqlalchemy import text
 
 from app.db.models import Spacecraft
 from app.ui.oploop import router as oploop_router
 from app.ui.routes import router as ui_router
 from calib_core import timeutil
 from tests.helpers.api import problem_of
-from tests.helpers.factories import make_telemetry, spacecraft_payload, telemetry_json
+from tests.helpers.factories import make_telemetry, pass_csv, spacecraft_payload, telemetry_json
 from tests.service.test_ui_pages import login
 
 API = "/api/v1"
@@ -232,3 +233,25 @@ def test_service_rule_names_the_first_bad_row() -> None:
     with pytest.raises(PassInvalidError) as err:
         check_mode_labels(tm)
     assert err.value.extra["errors"][0]["row"] == 5
+
+
+def test_text_the_database_or_the_csv_reader_cannot_take_is_422(
+    app: FastAPI, client: TestClient, admin: dict[str, str], sc: dict[str, Any]
+) -> None:
+    """Inputs the fuzzer found answering 500: a NUL in a key's spacecraft name (PostgreSQL
+    text cannot hold it), a carriage return inside a CSV line of an index or pass upload."""
+    body = {"name": "scoped", "role": "viewer", "spacecraft": [sc["name"], "A\x00B"]}
+    p = problem_of(client.post(f"{API}/keys", json=body, headers=admin), 422)
+    assert "body.spacecraft[1]" in _fields(p)
+    csv_hdr = {**admin, "Content-Type": "text/csv"}
+    index = b"time,value\n2026-03-20T00:00:00Z\r,-3\n"
+    p = problem_of(client.put(f"{API}/indices/dst", content=index, headers=csv_hdr), 422)
+    assert p["errors"][0]["field"] == "row" and p["errors"][0]["row"] == 2, p
+    upload = pass_csv(n=5).replace(b"time", b"ti\rme", 1)
+    url = f"{API}/spacecraft/{sc['id']}/passes"
+    p = problem_of(client.post(url, content=upload, headers=csv_hdr), 422)
+    assert p["errors"][0]["line"] == 1, p
+    with app.state.sessionmaker() as s:
+        n = s.execute(text("SELECT count(*) FROM api_keys WHERE name = 'scoped'")).scalar_one()
+        stored = s.execute(text("SELECT count(*) FROM geomagnetic_indices")).scalar_one()
+        assert (n, stored) == (0, 0)
