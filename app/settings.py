@@ -49,7 +49,7 @@ class Settings(BaseSettings):
     upload_rate_limit: str = Field("120/minute", description="pass uploads per key")
     estimation_rate_limit: str = Field("30/minute", description="estimation requests per key")
     auth_cache_s: float = Field(
-        2.0,
+        0.0,
         ge=0,
         le=60,
         description="seconds a server process keeps a key it has read (0: read at every "
