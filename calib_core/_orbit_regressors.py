@@ -62,8 +62,10 @@ def window_regressors(ctx: Context, windows: list[Window], rows: Rows) -> Window
     fitted = np.asarray(h_std >= np.maximum(min_std, 1e-12), dtype=bool)
     u = np.where(fitted, dev / np.where(fitted, h_std, 1.0), 0.0)
     # the term is applied per sample: its validity is judged over the samples' range of h
-    used = np.unique(np.concatenate([windows[int(i)].sample_index for i in set(rows.window)]))
-    dev_max = np.nanmax(np.abs(h_all[used] - h_ref), axis=0) if used.size else np.zeros(m)
+    used = np.zeros(h_all.shape[0], dtype=bool)  # a mask: np.unique of the indices is slow
+    for i in set(rows.window.tolist()):
+        used[windows[int(i)].sample_index] = True
+    dev_max = np.nanmax(np.abs(h_all[used] - h_ref), axis=0) if used.any() else np.zeros(m)
     return WindowRegressors(names, h_ref, h_std, dev_max, fitted, u)
 
 
