@@ -9,7 +9,8 @@ Variables: ``Epoch`` (CDF_TIME_TT2000, support_data), ``B_raw`` and ``B_correcte
 the same attributes and its label variable. The applied estimate ids,
 methods and validity ranges are global attributes (``magbias_estimate_ids``,
 ``magbias_methods``, ``magbias_validity``) and attributes of ``B_corrected``
-(``magbias_applied_ids``, ``magbias_applied_methods``, ``magbias_applied_validity``).
+(``magbias_applied_ids``, ``magbias_applied_methods``, ``magbias_applied_validity``,
+``magbias_terms_applied``).
 
 cdflib writes a variable's data in one call; to keep memory bounded the variables are defined
 first and their records then appended block by block through cdflib's record-block writer
@@ -231,7 +232,8 @@ def write_cdf(path: Path, chunks: Iterable[Chunk], meta: ProductMeta, *, bias: b
     corrected_attrs = _vector_attrs(meta, "B_corrected", "magnetic field, bias-corrected")
     corrected_attrs["magbias_applied_ids"] = " ".join(map(str, meta.estimate_ids)) or "none"
     corrected_attrs["magbias_applied_methods"] = " ".join(meta.methods) or "none"
-    corrected_attrs["magbias_applied_terms"] = "; ".join(_terms_entries(meta)) or "none"
+    # CDF attribute names are shared by both scopes: this one may not repeat a global name
+    corrected_attrs["magbias_terms_applied"] = "; ".join(_terms_entries(meta)) or "none"
     corrected_attrs["magbias_applied_validity"] = (
         "; ".join(f"{e['id']}: {e['valid_from']}/{e['valid_to']}" for e in meta.estimates) or "none"
     )

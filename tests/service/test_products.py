@@ -113,6 +113,7 @@ def test_cdf_over_http_istp(
     viewer: dict[str, str],
     scene: dict[str, Any],
     tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
 ) -> None:
     tm, expected, applied = _expected(scene)
     url = f"/api/v1/spacecraft/{scene['sc']}/corrected"
@@ -137,6 +138,10 @@ def test_cdf_over_http_istp(
     ep = cdf.varattsget("Epoch")
     assert ep["VAR_TYPE"] == "support_data" and ep["FILLVAL"] == -9223372036854775808
     assert cdf.varattsget("B_corrected")["magbias_applied_ids"] == " ".join(map(str, applied))
+    # the variable attribute is written (a name repeating a global one would be skipped)
+    terms = "; ".join(f"{i}: bias" for i in applied)
+    assert cdf.varattsget("B_corrected")["magbias_terms_applied"] == terms
+    assert "already defined" not in capsys.readouterr().out  # cdflib's note of a skipped name
     g = cdf.globalattsget()
     assert g["magbias_estimate_ids"] == [str(i) for i in applied]
     assert g["magbias_methods"] == ["orbit_geometry"]
