@@ -24,6 +24,7 @@ from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
 from app.db.session import write_session
+from app.services import series as series_svc
 from calib_core import (
     EstimateResult,
     EstimationConfig,
@@ -32,6 +33,7 @@ from calib_core import (
     applied_terms,
     calibrate,
     estimate,
+    iso_to_unix,
     regressor_columns,
     simulate,
 )
@@ -263,3 +265,30 @@ def test_dashboard_shows_the_model_terms(
     (scale,) = elements(html, "table", id="scale")
     assert f"{r.scale['matrix'][0][1]:.2e}" in scale["text"]
     assert "not estimated" in section["text"]  # no time shift in this estimate
+
+
+def test_series_with_terms_beyond_the_bias_comes_from_the_samples(
+    client: TestClient, app: FastAPI, viewer: dict[str, str], corrected_scene: dict[str, Any]
+) -> None:
+    """K and D vary the correction inside a summary tile, so the corrected series is computed
+    from the samples: hourly buckets (aligned with the tiles) equal the same reduction of the
+    corrected samples served by ``/corrected``, and the path without summaries."""
+    sc = corrected_scene["sc"]
+    doc = client.get(f"/api/v1/spacecraft/{sc}/corrected?format=json", headers=viewer).json()
+    t = np.array([iso_to_unix(x) for x in doc["time"]])  # ISO-8601 strings
+    got = np.stack([doc["bx"], doc["by"], doc["bz"]], axis=1)
+    lo, hi = START, START + 24 * 3600.0
+    factory = app.state.sessionmaker
+    with factory() as s:
+        fast = series_svc.series(s, factory, sc, "corrected", lo, hi, 24, use_summaries=True)
+        exact = series_svc.series(s, factory, sc, "corrected", lo, hi, 24, use_summaries=False)
+    assert fast["buckets"] == exact["buckets"]
+    k = np.minimum(((t - lo) // 3600.0).astype(int), 23)
+    for i, bucket in enumerate(fast["buckets"]):
+        ref = got[k == i]
+        assert bucket["count"] == len(ref)
+        if len(ref):
+            for j, axis in enumerate("xyz"):
+                # the JSON answer is rounded to 1e-3 nT
+                assert bucket[axis]["mean"] == pytest.approx(ref[:, j].mean(), abs=1e-3)
+                assert bucket[axis]["min"] == pytest.approx(ref[:, j].min(), abs=1e-3)
