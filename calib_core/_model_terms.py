@@ -271,14 +271,3 @@ def resolved_degree(config: EstimationConfig, method: str) -> int:
     if d == "auto":
         raise ValueError("poly_degree 'auto' is resolved by calib_core.estimate(), not here")
     return int(d)
-
-
-def no_regressors_note(names: list[str], mtq: str) -> dict[str, Any]:
-    """Why ``regressors`` is null for ``orbit_geometry`` (docs/methods.md, full sensor model)."""
-    why = "whole-orbit window means cancel a regressor's orbital cycle; the rest is confounded"
-    return {
-        "columns": list(names),
-        "estimated": False,
-        "reason": f"{why} with the drift: the bias is at the regressors' mean (K: companions)",
-        "mtq": "torquer samples excluded: no K fitted here" if mtq == "regress" else None,
-    }
