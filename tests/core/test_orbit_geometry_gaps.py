@@ -27,29 +27,17 @@ from calib_core import (
     SimulationSpec,
     Telemetry,
     estimate,
-    schedule_for,
     simulate,
     true_bias_at,
 )
-from tests.helpers.sim_cases import START
+from tests.helpers.sim_cases import START, gappy_drift_set
 
 K_T = np.array([5.0, -5.0, 5.0])
 FLOOR_NT = 5.0
 
 
-@cache
 def _gappy() -> Simulation:
-    return simulate(
-        SimulationSpec(
-            start_unix=START,
-            hours=72.0,
-            step_s=20.0,
-            gap_fraction=0.3,
-            drift_nT_per_day=(40.0, -40.0, 40.0),
-            schedule=schedule_for("earth", ep_hours=12.0, sp_hours=12.0),
-            seed=3,
-        )
-    )
+    return gappy_drift_set("earth")
 
 
 @cache

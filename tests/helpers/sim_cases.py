@@ -32,6 +32,23 @@ MISALIGNED_MOUNT = Rotation.from_rotvec([0.5, -0.6, 0.7], degrees=True).as_matri
 
 
 @cache
+def gappy_drift_set(schedule: str) -> Simulation:
+    """Three days at 20 s with 30 % of the samples missing and a 40 nT/day drift per axis,
+    12 h blocks of ``schedule`` (the model's 35 nT acceptance case)."""
+    return simulate(
+        SimulationSpec(
+            start_unix=START,
+            hours=72.0,
+            step_s=20.0,
+            gap_fraction=0.3,
+            drift_nT_per_day=(40.0, -40.0, 40.0),
+            schedule=schedule_for(schedule, ep_hours=12.0, sp_hours=12.0),
+            seed=3,
+        )
+    )
+
+
+@cache
 def scenario(name: str) -> Simulation:
     """Named scenarios: 685 km SSO, 10 nT noise, 25 nT external field, 0.02 deg jitter."""
     kw: dict[str, Any] = {"start_unix": START, "hours": 24.0, "step_s": 10.0, "bias_nT": BIAS}

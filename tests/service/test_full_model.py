@@ -20,29 +20,13 @@ from calib_core import (
     Simulation,
     SimulationSpec,
     estimate,
-    schedule_for,
     simulate,
     true_bias_at,
 )
-from tests.helpers.sim_cases import START
+from tests.helpers.sim_cases import START, gappy_drift_set
 
 K_T = np.array([5.0, -5.0, 5.0])
 FLOOR_NT = 5.0
-
-
-@cache
-def _drift_set(schedule: str) -> Simulation:
-    return simulate(
-        SimulationSpec(
-            start_unix=START,
-            hours=72.0,
-            step_s=20.0,
-            gap_fraction=0.3,
-            drift_nT_per_day=(40.0, -40.0, 40.0),
-            schedule=schedule_for(schedule, ep_hours=12.0, sp_hours=12.0),
-            seed=3,
-        )
-    )
 
 
 @cache
@@ -73,7 +57,7 @@ CASES = [
 @pytest.mark.parametrize("degree", [1, "auto"])
 @pytest.mark.parametrize(("method", "extra", "schedule"), CASES)
 def test_drift_for_every_method(method: str, extra: dict, schedule: str, degree: object) -> None:
-    sim = _drift_set(schedule)
+    sim = gappy_drift_set(schedule)
     cfg = EstimationConfig.from_dict({"estimation": {"poly_degree": degree, **extra}})
     r = estimate(sim.telemetry, [sim.tle], cfg, method=method)
     assert r.valid_axes.any()
@@ -101,7 +85,7 @@ def test_model_free_drift_is_honest_on_gappy_data(degree: object) -> None:
     """mu = zero on 30 % gaps: orbits with gaps are windows too (the orbit-frame harmonics
     are subtracted), so the along-track axis is valid, within 35 nT and honest; radial and
     cross-track stay invalid (their orbit means do not vanish)."""
-    sim = _drift_set("earth")
+    sim = gappy_drift_set("earth")
     cfg = EstimationConfig.from_dict({"estimation": {"poly_degree": degree}})
     r = estimate(sim.telemetry, [sim.tle], cfg, method="orbit_geometry")
     err = r.bias_nT - true_bias_at(sim.truth, r.epoch_unix)
@@ -112,7 +96,7 @@ def test_model_free_drift_is_honest_on_gappy_data(degree: object) -> None:
 
 
 def test_a_constant_on_drifting_data_is_worse_and_says_so() -> None:
-    sim = _drift_set("earth")
+    sim = gappy_drift_set("earth")
     cfg = EstimationConfig.from_dict({"estimation": {"poly_degree": 0}})
     r = estimate(sim.telemetry, [sim.tle], cfg, method="attitude_ls")
     err = r.bias_nT - true_bias_at(sim.truth, r.epoch_unix)
@@ -147,7 +131,7 @@ def test_without_the_regressor_twostep_errs() -> None:
 
 
 def test_a_regressor_without_variation_is_invalid_not_fitted() -> None:
-    sim = _drift_set("earth")
+    sim = gappy_drift_set("earth")
     tm = sim.telemetry
     tm.hk["hk_heater_A"] = np.full(len(tm), 0.25) + 1e-6 * np.sin(np.arange(len(tm)))
     cfg = EstimationConfig.from_dict(
