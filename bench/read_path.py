@@ -4,6 +4,9 @@
    ``GET /bias/current`` and ``GET /bias/history`` (a year of daily estimates of three
    methods: 1,095 rows) as ratios to ``GET /healthz``, measured in interleaved batches in the
    same server; min / median / max over the rounds. Targets: current <= 3x, history <= 20x.
+   ``history`` repeats one request (after the first, the rendered answer is kept by its
+   entity tag: the cost of polling); ``history uncached`` asks with a new ``to`` each time
+   (the same rows, a new tag: the cost of rendering).
 2. ``GET /ui/fleet`` with 100 spacecraft (each with a few estimates, passes and a job):
    wall time per page, min / median / max. Target <= 100 ms.
 3. ``GET /bias/current`` from 32 concurrent clients for a few seconds: requests/s, p50, p99.
@@ -16,6 +19,7 @@ from __future__ import annotations
 import argparse
 import concurrent.futures as cf
 import contextlib
+import itertools
 import os
 import re
 import statistics
@@ -225,11 +229,16 @@ def main() -> None:
             hist = f"/api/v1/spacecraft/{sc}/bias/history"
             assert len(c.get(hist, headers=auth).json()) == 3 * args.days
             tag = c.get(cur, headers=auth).headers["etag"]
+            distinct = itertools.count(1)
             gets = {
                 "healthz": lambda: c.get("/healthz"),
                 "current": lambda: c.get(cur, headers=auth),
                 "current 304": lambda: c.get(cur, headers={**auth, "If-None-Match": tag}),
                 "history": lambda: c.get(hist, headers=auth),
+                # a new `to` each time (past the last epoch: the same rows): never a cached answer
+                "history uncached": lambda: c.get(
+                    hist, params={"to": str(T_END + next(distinct))}, headers=auth
+                ),
             }
             for g in gets.values():  # warm up
                 g()
@@ -239,7 +248,7 @@ def main() -> None:
                 base_cpu = server_cpu(proc.pid, gets["healthz"], args.batch)
                 health_ms.append(base_cpu * 1000)
                 for name in ratios:
-                    n = args.batch if name != "history" else max(args.batch // 5, 5)
+                    n = max(args.batch // 5, 5) if name.startswith("history") else args.batch
                     ratios[name].append(server_cpu(proc.pid, gets[name], n) / base_cpu)
             db = "PostgreSQL" if args.database_url else "SQLite"
             print(f"server CPU per request, {db}, {args.rounds} rounds, ratio to /healthz:")

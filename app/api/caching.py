@@ -5,6 +5,8 @@ data in the bytes the response models would give."""
 from __future__ import annotations
 
 import hashlib
+import threading
+from collections import OrderedDict
 from collections.abc import Callable
 from typing import Any
 
@@ -58,3 +60,51 @@ def json_response(content: Any) -> Response:
     """``content`` (JSON data: dicts, lists, str, int, float, bool, None) rendered by
     pydantic's serialiser, which the response models use."""
     return Response(to_json(content), media_type="application/json")
+
+
+class RenderedCache:
+    """Rendered answers by entity tag, least recently used first out, at most ``max_bytes``
+    in all. The tag is computed from the stored data's version (as for ``If-None-Match``),
+    so a hit is exactly the answer a fresh rendering would give: a client polling without
+    ``If-None-Match`` costs the version query, not the rendering."""
+
+    def __init__(self, max_bytes: int) -> None:
+        self.max_bytes = max_bytes
+        self._items: OrderedDict[str, tuple[bytes, Any]] = OrderedDict()
+        self._bytes = 0
+        self._lock = threading.Lock()
+
+    def get_or_render(
+        self, etag: str, render: Callable[[], tuple[bytes, Any]]
+    ) -> tuple[bytes, Any]:
+        """``(body, extra)`` for ``etag``: cached, else ``render()`` (kept if it fits)."""
+        with self._lock:
+            hit = self._items.get(etag)
+            if hit is not None:
+                self._items.move_to_end(etag)
+                return hit
+        out = render()
+        size = len(out[0])
+        if size > self.max_bytes // 4:
+            return out
+        with self._lock:
+            if etag not in self._items:
+                self._items[etag] = out
+                self._bytes += size
+            while self._bytes > self.max_bytes:
+                _, (body, _) = self._items.popitem(last=False)
+                self._bytes -= len(body)
+        return out
+
+
+#: rendered answers kept per app (by entity tag), in bytes
+RENDERED_CACHE_BYTES = 64 << 20
+
+
+def rendered_cache(request: Request) -> RenderedCache:
+    """The app's cache of rendered answers (one per app: tags are per database)."""
+    state = request.app.state
+    cache: RenderedCache | None = getattr(state, "rendered_cache", None)
+    if cache is None:
+        cache = state.rendered_cache = RenderedCache(RENDERED_CACHE_BYTES)
+    return cache

@@ -405,18 +405,20 @@ def history_version(
     from_unix: float | None = None,
     to_unix: float | None = None,
     method: str | None = None,
-) -> tuple[int, int, int]:
-    """(count, greatest id, sum of job ids) of the estimates a history query selects: they
-    change whenever its answer does (estimates are only added, or lose their job)."""
+) -> tuple[int, int, int, str]:
+    """(count, greatest id, sum of job ids, latest creation time) of the estimates a history
+    query selects: they change whenever its answer does (estimates are only added, or lose
+    their job; the creation time tells apart estimates stored under an id used before)."""
     where = _history_filter(session, spacecraft_id, from_unix, to_unix, method)
-    n, top, jobs = session.execute(
+    n, top, jobs, created = session.execute(
         select(
             func.count(Estimate.id),
             func.coalesce(func.max(Estimate.id), 0),
             func.coalesce(func.sum(func.coalesce(Estimate.job_id, 0)), 0),
+            func.max(Estimate.created_at),
         ).where(*where)
     ).one()
-    return int(n), int(top), int(jobs)
+    return int(n), int(top), int(jobs), str(created)
 
 
 HISTORY_CSV_COLUMNS = (

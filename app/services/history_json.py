@@ -1,17 +1,18 @@
 """The bias history as JSON text straight from the stored columns: the JSON columns (bias,
 sigma, valid axes, alert detail) are read as their stored text and spliced into the answer
-(made compact), so a long history is neither decoded nor re-encoded value by value. The
-answer parses to the same document as the row-by-row rendering
-(app.services.estimates.estimate_summary), keys in the same order."""
+(made compact by the database), so a long history is neither decoded nor
+re-encoded value by value. The answer parses to the same document as the row-by-row
+rendering (app.services.estimates.estimate_summary), keys in the same order."""
 
 from __future__ import annotations
 
+import datetime as dt
 import json
 from collections.abc import Sequence
 from functools import lru_cache
 from typing import Any
 
-from sqlalchemy import Text, cast, select
+from sqlalchemy import DateTime, Text, cast, func, select, type_coerce
 from sqlalchemy.orm import Session
 
 from app.db.jobs_models import Estimate
@@ -19,7 +20,9 @@ from calib_core import unix_to_iso
 
 
 def _text(column: Any) -> Any:
-    return cast(column, Text)
+    """The stored JSON text, compact (the stored values hold numbers, booleans, null and
+    axis names, never a ", " or ": " inside a string): REPLACE runs in the database."""
+    return func.replace(func.replace(cast(column, Text), ", ", ","), ": ", ":")
 
 
 _COLUMNS = (
@@ -35,7 +38,8 @@ _COLUMNS = (
     Estimate.accepted,
     Estimate.alert,
     _text(Estimate.alert_detail),
-    Estimate.created_at,
+    # the driver's datetime as it comes (naive UTC on SQLite), without the per-row decorator
+    type_coerce(Estimate.created_at, DateTime(timezone=True)),
 )
 
 
@@ -44,23 +48,27 @@ def _iso(t_unix: float) -> str:
     return unix_to_iso(t_unix)
 
 
-def _compact(raw: str | None) -> str:
-    """Stored JSON text, compact (the stored values hold numbers, booleans, null and axis
-    names, never a ", " or ": " inside a string)."""
-    if raw is None:
-        return "null"
-    return raw.replace(", ", ",").replace(": ", ":")
+@lru_cache(maxsize=64)
+def _string(value: str) -> str:
+    return json.dumps(value)
+
+
+def _created(value: dt.datetime) -> str:
+    """As unix_to_iso(created.timestamp()): UTC, milliseconds (truncated), ``Z``."""
+    if value.tzinfo is not None:
+        value = value.astimezone(dt.UTC).replace(tzinfo=None)
+    return value.isoformat(timespec="milliseconds") + "Z"
 
 
 def _row(r: Sequence[Any]) -> str:
     (i, job, method, epoch, t0, t1, bias, sigma, valid, accepted, alert, detail, created) = r
     return (
-        f'{{"id":{i},"job_id":{"null" if job is None else job},"method":{json.dumps(method)},'
+        f'{{"id":{i},"job_id":{"null" if job is None else job},"method":{_string(method)},'
         f'"epoch":"{_iso(epoch)}","valid_from":"{_iso(t0)}","valid_to":"{_iso(t1)}",'
-        f'"epoch_unix":{float(epoch)!r},"bias_nT":{_compact(bias)},'
-        f'"sigma_nT":{_compact(sigma)},"valid_axes":{_compact(valid)},'
-        f'"accepted":{"true" if accepted else "false"},"alert":{"true" if alert else "false"},'
-        f'"alert_detail":{_compact(detail)},"created_at":"{unix_to_iso(created.timestamp())}"}}'
+        f'"epoch_unix":{float(epoch)!r},"bias_nT":{bias},"sigma_nT":{sigma},'
+        f'"valid_axes":{valid},"accepted":{"true" if accepted else "false"},'
+        f'"alert":{"true" if alert else "false"},"alert_detail":{detail or "null"},'
+        f'"created_at":"{_created(created)}"}}'
     )
 
 
@@ -74,4 +82,4 @@ def fetch(session: Session, where: Sequence[Any], limit: int | None) -> list[Any
 
 def render(rows: Sequence[Any]) -> bytes:
     """The JSON list of fetched rows."""
-    return ("[" + ",".join(_row(r) for r in rows) + "]").encode()
+    return ("[" + ",".join(map(_row, rows)) + "]").encode()

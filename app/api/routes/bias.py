@@ -8,7 +8,13 @@ from urllib.parse import urlencode
 
 from fastapi import APIRouter, Query, Request, Response
 
-from app.api.caching import conditional, entity_tag, json_response, model_ordered
+from app.api.caching import (
+    conditional,
+    entity_tag,
+    json_response,
+    model_ordered,
+    rendered_cache,
+)
 from app.api.deps import SessionDep, Viewer
 from app.api.params import parse_time
 from app.api.problems import problem_responses
@@ -116,24 +122,25 @@ def bias_history(
     version = svc.history_version(session, spacecraft_id, from_unix=t0, to_unix=t1, method=method)
     tag = entity_tag("history", spacecraft_id, csv_out, t0, t1, method, cursor, limit, version)
 
-    def render() -> Response:
+    def body() -> tuple[bytes, tuple[float, int] | None]:
         page: dict[str, Any] = {"from_unix": t0, "to_unix": t1, "method": method, "after": cursor}
-        nxt: tuple[float, int] | None = None
-        if csv_out:
-            rows = svc.history(
-                session,
-                spacecraft_id,
-                **page,
-                limit=None if limit is None else limit + 1,
-                model_terms=True,
-            )
-            if limit is not None and len(rows) > limit:
-                rows = rows[:limit]
-                nxt = (rows[-1].epoch_unix, rows[-1].id)
-            resp = Response(svc.history_csv(rows), media_type="text/csv")
-        else:
-            body, nxt = svc.history_json(session, spacecraft_id, **page, limit=limit)
-            resp = Response(body, media_type="application/json")
+        if not csv_out:
+            return svc.history_json(session, spacecraft_id, **page, limit=limit)
+        rows = svc.history(
+            session,
+            spacecraft_id,
+            **page,
+            limit=None if limit is None else limit + 1,
+            model_terms=True,
+        )
+        if limit is None or len(rows) <= limit:
+            return svc.history_csv(rows), None
+        rows = rows[:limit]
+        return svc.history_csv(rows), (rows[-1].epoch_unix, rows[-1].id)
+
+    def render() -> Response:
+        content, nxt = rendered_cache(request).get_or_render(tag, body)
+        resp = Response(content, media_type="text/csv" if csv_out else "application/json")
         if nxt is not None:
             query = {k: v for k, v in request.query_params.items() if k != "after"}
             query["after"] = f"{nxt[0]!r}_{nxt[1]}"
