@@ -38,7 +38,7 @@ from app.errors import (
     PayloadTooLargeError,
     UnsupportedMediaTypeError,
 )
-from app.storage.codec import content_hash, decode_telemetry, encode_telemetry
+from app.storage.codec import content_hash, decode_telemetry, encode_telemetry, mode_runs
 from app.text_rules import mode_label_problem
 from calib_core import Telemetry, unix_to_iso
 
@@ -171,11 +171,13 @@ def pass_by_body_hash(
 def check_mode_labels(tm: Telemetry) -> None:
     """Every mode label follows app.text_rules (the same rule on every database and format);
     else PassInvalidError naming the first row holding a bad label."""
-    labels, first = np.unique(tm.mode, return_index=True)
+    labels, codes, lengths = mode_runs(tm.mode)
+    run_starts = np.cumsum(lengths) - lengths
+    first = run_starts[np.unique(codes, return_index=True)[1]]  # the first run of each code
     bad = [
-        (int(i), str(lab), p)
-        for lab, i in zip(labels, first, strict=True)
-        if (p := mode_label_problem(str(lab))) is not None
+        (int(first[c]), lab, p)
+        for c, lab in enumerate(labels)
+        if (p := mode_label_problem(lab)) is not None
     ]
     if bad:
         i, lab, problem = min(bad)

@@ -447,7 +447,7 @@ def content_hash(tm: Telemetry) -> str:
                 b = labels[c].encode("utf-8")
                 h.update(struct.pack("<I", len(b)) + b + struct.pack("<Q", ln))
         elif name == "mtq":
-            h.update(a.astype(np.uint8).tobytes())
+            h.update(memoryview(np.ascontiguousarray(a, dtype=np.uint8)))
         else:
-            h.update(a.astype("<f8", copy=False).tobytes())
+            h.update(memoryview(np.ascontiguousarray(a, dtype="<f8")))
     return h.hexdigest()

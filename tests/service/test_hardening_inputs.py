@@ -233,6 +233,14 @@ def test_service_rule_names_the_first_bad_row() -> None:
     with pytest.raises(PassInvalidError) as err:
         check_mode_labels(tm)
     assert err.value.extra["errors"][0]["row"] == 5
+    mode[1], mode[8] = "b\x02", "a\x01"  # labels seen again later: still the first row
+    with pytest.raises(PassInvalidError) as err:
+        check_mode_labels(tm)
+    assert err.value.extra["errors"][0]["row"] == 2
+    mode[1], mode[7] = "ok", "ok"  # one bad label, in rows 5 and 9
+    with pytest.raises(PassInvalidError) as err:
+        check_mode_labels(tm)
+    assert err.value.extra["errors"][0]["row"] == 5
 
 
 def test_text_the_database_or_the_csv_reader_cannot_take_is_422(
