@@ -447,7 +447,7 @@ def content_hash(tm: Telemetry) -> str:
                 b = labels[c].encode("utf-8")
                 h.update(struct.pack("<I", len(b)) + b + struct.pack("<Q", ln))
         elif name == "mtq":
-            h.update(memoryview(np.ascontiguousarray(a, dtype=np.uint8)))
+            h.update(np.ascontiguousarray(a, dtype=np.uint8).data)
         else:
-            h.update(memoryview(np.ascontiguousarray(a, dtype="<f8")))
+            h.update(np.ascontiguousarray(a, dtype="<f8").data)
     return h.hexdigest()
