@@ -128,7 +128,13 @@ class Telemetry:
 
     @property
     def modes_present(self) -> list[str]:
-        return sorted({str(m) for m in np.unique(self.mode)})
+        """The distinct mode labels, sorted (found from the label runs: modes change
+        rarely, so this reads each label once per run rather than sorting every sample)."""
+        m = self.mode
+        if m.shape[0] == 0:
+            return []
+        starts = np.flatnonzero(np.concatenate([[True], m[1:] != m[:-1]]))
+        return sorted({str(v) for v in np.unique(m[starts])})
 
     def select(self, index: NDArray[np.bool_] | NDArray[np.intp] | slice) -> Telemetry:
         """A new Telemetry with the samples selected by a mask, an index array or a slice."""

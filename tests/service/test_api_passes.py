@@ -4,6 +4,7 @@ column with nothing stored, idempotent re-upload, 409 overlap, 413, 415, listing
 from __future__ import annotations
 
 import asyncio
+import hashlib
 import io
 import json
 import zipfile
@@ -351,6 +352,28 @@ def test_body_reading_stops_at_the_limit() -> None:
     with pytest.raises(PayloadTooLargeError, match="9999"):
         asyncio.run(_read_body(big, 2000))
     assert received == []  # refused from Content-Length alone
+
+
+def test_body_hash_is_of_every_chunk_in_order() -> None:
+    """The hash fed in batches in a helper thread while the body arrives is the hash of the
+    body; a body refused midway leaves no batch running."""
+    rng = np.random.default_rng(3)
+    parts = [rng.bytes(int(n)) for n in rng.integers(1, 700_000, 40)]
+    sent = iter(parts)
+
+    async def receive() -> dict[str, Any]:
+        part = next(sent, None)
+        return {"type": "http.request", "body": part or b"", "more_body": part is not None}
+
+    req = Request({"type": "http", "method": "POST", "path": "/", "headers": []}, receive)
+    hasher = hashlib.sha256()
+    body = asyncio.run(_read_body(req, 1 << 30, hasher=hasher))
+    assert body == b"".join(parts) and len(body) > 3 * (4 << 20)
+    assert hasher.hexdigest() == hashlib.sha256(body).hexdigest()
+    sent = iter(parts)
+    req = Request({"type": "http", "method": "POST", "path": "/", "headers": []}, receive)
+    with pytest.raises(PayloadTooLargeError):
+        asyncio.run(_read_body(req, 9 << 20, hasher=hashlib.sha256()))
 
 
 def test_more_samples_than_allowed_is_413(db_url: str, keys) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import time
 from collections.abc import Callable
@@ -79,17 +80,27 @@ _INVALID_PASS_EXAMPLE = {
 }
 
 
-async def read_body(
+#: bytes of body hashed at a time in a helper thread, while the next bytes arrive
+_HASH_BATCH_BYTES = 4 << 20
+
+
+def _update(hasher: Hasher, chunks: list[bytes]) -> None:
+    for c in chunks:
+        hasher.update(c)  # releases the GIL on large buffers: runs beside the event loop
+
+
+async def read_body_chunks(
     request: Request,
     limit: int,
     reserve: Callable[[int], None] | None = None,
     hasher: Hasher | None = None,
-) -> bytes:
-    """The request body, refusing (413) beyond ``limit`` bytes: from Content-Length before
-    reading anything, and by counting while streaming (stops reading early). ``reserve`` is
-    called with the byte count to hold memory for: the Content-Length before reading, else the
-    bytes received so far as they grow (it may raise to refuse the body); ``hasher`` is fed
-    every chunk as it arrives."""
+) -> list[bytes]:
+    """The request body as the chunks received, refusing (413) beyond ``limit`` bytes: from
+    Content-Length before reading anything, and by counting while streaming (stops reading
+    early). ``reserve`` is called with the byte count to hold memory for: the Content-Length
+    before reading, else the bytes received so far as they grow (it may raise to refuse the
+    body); ``hasher`` is fed every chunk in order, in a helper thread a few MB at a time
+    while the rest arrives (complete when this returns)."""
     declared = request.headers.get("content-length")
     if declared is not None:
         try:
@@ -107,19 +118,44 @@ async def read_body(
         if reserve is not None:
             reserve(n)
     chunks: list[bytes] = []
-    total = 0
-    async for chunk in request.stream():
-        total += len(chunk)
-        if total > limit:
-            raise PayloadTooLargeError(
-                f"the body exceeds the limit of {limit} bytes (MAGBIAS_MAX_UPLOAD_BYTES)"
-            )
-        if reserve is not None and declared is None:
-            reserve(total)
-        chunks.append(chunk)
-        if hasher is not None:
-            hasher.update(chunk)
-    return b"".join(chunks)
+    batch: list[bytes] = []
+    batch_bytes = total = 0
+    hashing: asyncio.Future[None] | None = None
+    try:
+        async for chunk in request.stream():
+            total += len(chunk)
+            if total > limit:
+                raise PayloadTooLargeError(
+                    f"the body exceeds the limit of {limit} bytes (MAGBIAS_MAX_UPLOAD_BYTES)"
+                )
+            if reserve is not None and declared is None:
+                reserve(total)
+            chunks.append(chunk)
+            if hasher is None:
+                continue
+            batch.append(chunk)
+            batch_bytes += len(chunk)
+            if batch_bytes >= _HASH_BATCH_BYTES:
+                if hashing is not None:
+                    await hashing  # in order: the previous batch first
+                hashing = asyncio.get_running_loop().run_in_executor(None, _update, hasher, batch)
+                batch, batch_bytes = [], 0
+    finally:
+        if hashing is not None:
+            await hashing
+    if hasher is not None:
+        _update(hasher, batch)
+    return chunks
+
+
+async def read_body(
+    request: Request,
+    limit: int,
+    reserve: Callable[[int], None] | None = None,
+    hasher: Hasher | None = None,
+) -> bytes:
+    """The request body (see :func:`read_body_chunks`), joined."""
+    return b"".join(await read_body_chunks(request, limit, reserve, hasher))
 
 
 def _log_identical(pass_id: int, spacecraft_id: int, body_bytes: int, t0: float, t1: float) -> None:
@@ -201,7 +237,7 @@ async def upload_pass(
     }
     hasher = svc.upload_hasher(content_type, **limits)
     with budget.reservation() as held:
-        body = await read_body(
+        chunks = await read_body_chunks(
             request, settings.max_upload_bytes, _body_reserve(held, content_type), hasher
         )
         t1 = time.perf_counter()
@@ -210,9 +246,11 @@ async def upload_pass(
             svc.pass_by_body_hash, session_factory, spacecraft_id, body_hash
         )
         if same is not None:  # these bytes were stored before: the answer of an identical upload
-            _log_identical(same.id, spacecraft_id, len(body), t0, t1)
+            _log_identical(same.id, spacecraft_id, sum(map(len, chunks)), t0, t1)
             response.status_code = status.HTTP_200_OK
             return PassOut.of(same)
+        body = await run_in_threadpool(b"".join, chunks)
+        del chunks
         prepared = await run_in_threadpool(
             svc.prepare_pass,
             body,
