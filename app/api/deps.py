@@ -3,8 +3,8 @@ and role checks (admin ⊃ operator ⊃ viewer)."""
 
 from __future__ import annotations
 
-from collections.abc import AsyncIterator, Awaitable, Callable
-from contextlib import asynccontextmanager
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
+from contextlib import asynccontextmanager, contextmanager
 from typing import Annotated
 
 from fastapi import Depends, FastAPI, Query, Request
@@ -76,6 +76,17 @@ async def get_open_session(request: Request) -> AsyncIterator[Session]:
     when the endpoint raised."""
     async with _request_session(request) as session:
         yield session
+
+
+@contextmanager
+def release_after(session: Session) -> Iterator[None]:
+    """Close the request's session when the block ends, in the endpoint's own thread: the
+    connection goes back to the pool there, and the request does not need another thread
+    hop to close it afterwards (for read-only endpoints; the session may be used again)."""
+    try:
+        yield
+    finally:
+        session.close()
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]

@@ -15,7 +15,7 @@ from app.api.caching import (
     model_ordered,
     rendered_cache,
 )
-from app.api.deps import SessionDep, Viewer
+from app.api.deps import SessionDep, Viewer, release_after
 from app.api.params import parse_time
 from app.api.problems import problem_responses
 from app.api.schemas import CurrentBias, HistoryRow
@@ -52,7 +52,8 @@ _HISTORY_CSV = (
     },
 )
 def current_bias(spacecraft_id: Id, request: Request, session: SessionDep, _: Viewer) -> Response:
-    doc, version = svc.current_bias_versioned(session, spacecraft_id)
+    with release_after(session):
+        doc, version = svc.current_bias_versioned(session, spacecraft_id)
     return conditional(
         request,
         entity_tag("current", spacecraft_id, version),
@@ -147,4 +148,5 @@ def bias_history(
             resp.headers["Link"] = f'<{request.url.path}?{urlencode(query)}>; rel="next"'
         return resp
 
-    return conditional(request, tag, render)
+    with release_after(session):
+        return conditional(request, tag, render)
