@@ -15,7 +15,7 @@ from app.api import problems
 from app.api.audit_hook import AuditMiddleware
 from app.api.deps import install_auth_first
 from app.api.middleware import RequestContextMiddleware
-from app.api.router import API_PREFIX, api_router, root_router
+from app.api.router import API_PREFIX, OPENAPI_TAGS, api_router, root_router
 from app.db.migrate import head_revision
 from app.db.session import engine_for, make_sessionmaker
 from app.services.upload_memory import UploadMemoryBudget, default_budget_bytes
@@ -74,6 +74,7 @@ def create_app(
         description=_DESCRIPTION,
         lifespan=lifespan,
         docs_url="/docs",
+        openapi_tags=OPENAPI_TAGS,
         openapi_url="/openapi.json",
     )
     app.state.settings = settings

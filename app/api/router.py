@@ -38,8 +38,8 @@ async def _database_metrics(app: FastAPI) -> AsyncIterator[None]:
         yield
 
 
-api_router = APIRouter(lifespan=_database_metrics)
-for _module in (
+#: the routers in the order of the documentation (their tags are listed in this order)
+_DOCUMENTED = (
     health,
     spacecraft,
     ephemerides,
@@ -55,7 +55,18 @@ for _module in (
     webhooks,
     events,
     indices,
-):
+)
+#: the routers a request is matched against first: routes are tried in order, so the
+#: endpoints dashboards poll (current bias, history) are found after the fewest tries
+_FIRST = (bias,)
+
+OPENAPI_TAGS = [
+    {"name": name}
+    for name in dict.fromkeys(str(t) for m in (*_DOCUMENTED, hapi) for t in m.router.tags)
+]
+
+api_router = APIRouter(lifespan=_database_metrics)
+for _module in (*_FIRST, *(m for m in _DOCUMENTED if m not in _FIRST)):
     api_router.include_router(_module.router)
 
 root_router = APIRouter()
