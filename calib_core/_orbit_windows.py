@@ -19,7 +19,14 @@ from ._orbit_harmonics import MIN_COVERAGE, HarmonicFit, fit_design, line_weight
 from .constants import TWO_PI
 from .context import Context
 from .ephemeris import orbit_phase_rad
-from .frames import lvlh_rows, matvec, quat_to_rows_body_to_eci, sun_pointing_rows
+from .frames import (
+    lvlh_components,
+    lvlh_rows,
+    matvec,
+    quat_components_body_to_eci,
+    quat_to_rows_body_to_eci,
+    sun_pointing_rows,
+)
 from .igrf import igrf_teme
 from .sun import sun_unit_teme
 
@@ -100,10 +107,7 @@ class Rows:
 
 def _segments(ctx: Context, candidate: BoolArray, max_gap_s: float) -> list[NDArray[np.intp]]:
     """Index arrays of contiguous single-mode stretches of candidate samples."""
-    mode = ctx.tm.mode
-    change = np.zeros(ctx.n, dtype=np.int64)
-    change[1:] = mode[1:] != mode[:-1]
-    mode_run = np.cumsum(change)
+    mode_run = ctx.mode_run
     idx = np.flatnonzero(candidate)
     if idx.size == 0:
         return []
@@ -130,15 +134,16 @@ def _window_integrals(
     channels: Callable[[NDArray[np.intp]], FloatArray],
     nch: int,
     tau: FloatArray,
-    chunk: int = 1 << 16,
+    chunk: int = 1 << 14,
 ) -> FloatArray:
     """Exact integrals over [tau_k, tau_k+1] of the piecewise-linear interpolant of samples.
 
-    ``channels(i)`` returns the (len(i), nch) values at sample indices i; it is called chunk
-    by chunk (bounded memory for any number of samples) and once for the window-end rows.
-    Window k holds the samples a_k..b_k with tau_k <= t < tau_k+1; its integral is the
-    trapezoid sum over [t_a, t_b] plus the partial intervals [tau_k, t_a] and [t_b, tau_k+1]
-    integrated exactly (linear interpolation between the neighbouring samples).
+    ``channels(i)`` returns the (nch, len(i)) values at sample indices i (channel-major: each
+    channel a contiguous row); it is called chunk by chunk (bounded memory for any number of
+    samples) and once for the window-end rows. Window k holds the samples a_k..b_k with
+    tau_k <= t < tau_k+1; its integral is the trapezoid sum over [t_a, t_b] plus the partial
+    intervals [tau_k, t_a] and [t_b, tau_k+1] integrated exactly (linear interpolation between
+    the neighbouring samples).
     """
     n = t.size
     k_win = tau.size - 1
@@ -148,21 +153,18 @@ def _window_integrals(
     a = np.searchsorted(t, tau[:-1], side="left")
     b = np.searchsorted(t, tau[1:], side="left") - 1
     out = np.zeros((k_win, nch))
-    wid = np.searchsorted(tau, t, side="right") - 1  # window of each sample (-1, k_win: none)
-    for c0 in range(0, n, chunk):
-        c1 = min(n, c0 + chunk)
-        w = wid[c0:c1]
-        sel = np.flatnonzero((w >= 0) & (w < k_win))
-        if sel.size == 0:
-            continue
-        local = sel + c0
-        vals = channels(local) * (half[local] + half[local + 1])[:, None]
-        ws = w[sel]
-        first = np.flatnonzero(np.concatenate(([True], ws[1:] != ws[:-1])))
-        out[ws[first]] += np.add.reduceat(vals, first, axis=0)
+    # samples a_k..b_k of window k are consecutive: each chunk is cut at the window bounds
+    lo = np.clip(a, 0, n)
+    hi = np.clip(b + 1, lo, n)
+    for k in range(k_win):
+        for c0 in range(int(lo[k]), int(hi[k]), chunk):
+            local = np.arange(c0, min(int(hi[k]), c0 + chunk))
+            vals = channels(local)
+            # einsum: no BLAS, so the sums do not depend on its threads
+            out[k] += np.einsum("cm,m->c", vals, half[local] + half[local + 1])
     jj = np.maximum(a - 1, 0)
     bb = np.minimum(b + 1, n - 1)
-    ends = channels(np.concatenate([a, b, jj, bb]))
+    ends = channels(np.concatenate([a, b, jj, bb])).T
     fa, fb, fj, fbb = np.split(ends, 4)
     # remove the halves of the intervals that lie outside [t_a, t_b]
     out -= fa * half[a][:, None]
@@ -182,9 +184,16 @@ def _window_integrals(
 _GEOMETRY_STEP_S = 10.0
 
 
+def _rows_of(a: FloatArray, idx: NDArray[np.intp]) -> FloatArray:
+    """(k, len(idx)) contiguous copy of the columns of a (n, k) at rows idx."""
+    return np.ascontiguousarray(a[idx].T)
+
+
 class _MeasuredChannels:
-    """Per-sample channels of a stretch: speed-weighted T @ B (3), weight (1), weight * time
-    (1) and, with quaternions, T (9); T = I for the nominal attitude."""
+    """Per-sample channels of a stretch, channel-major (nch, n): speed-weighted T @ B (3),
+    weight (1), weight * time (1) and, with quaternions, T (9) row-major; T = I for the
+    nominal attitude. Computed component by component (contiguous rows, no per-sample 3x3
+    stacks)."""
 
     def __init__(
         self, ctx: Context, seg: NDArray[np.intp], t: FloatArray, earth: bool, scale: float
@@ -195,24 +204,34 @@ class _MeasuredChannels:
 
     def __call__(self, i: NDArray[np.intp]) -> FloatArray:
         ctx, idx = self.ctx, self.seg[i]
-        v = ctx.v_km_s[idx]
-        speed = np.linalg.norm(v, axis=1) / self.scale if self.earth else np.ones(idx.size)
-        b_body = ctx.b_body_nT[idx]
-        out = np.empty((idx.size, self.nch))
-        if self.quats is None:
-            out[:, 0:3] = b_body * speed[:, None]
+        v = _rows_of(ctx.v_km_s, idx)  # (3, n)
+        if self.earth:
+            speed = np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) / self.scale
         else:
-            R = quat_to_rows_body_to_eci(self.quats[idx])  # body -> ECI
-            r = ctx.r_km[idx]
+            speed = np.ones(idx.size)
+        b = _rows_of(ctx.b_body_nT, idx)
+        out = np.empty((self.nch, idx.size))
+        if self.quats is None:
+            np.multiply(b, speed, out=out[0:3])
+        else:
+            R = quat_components_body_to_eci(_rows_of(self.quats, idx))
+            r = _rows_of(ctx.r_km, idx)
             if self.earth:
-                frame = lvlh_rows(r, v)
+                F = lvlh_components(r, v)
             else:
-                frame = sun_pointing_rows(r, v, sun_unit_teme(self.t[i]))
-            T = np.matmul(frame, R)  # body -> transformation frame
-            out[:, 0:3] = np.einsum("nij,nj->ni", T, b_body) * speed[:, None]
-            out[:, 5:14] = T.reshape(-1, 9) * speed[:, None]
-        out[:, 3] = speed
-        out[:, 4] = speed * (self.t[i] - self.t[0])
+                F = np.moveaxis(sun_pointing_rows(r.T, v.T, sun_unit_teme(self.t[i])), 0, -1)
+            T = out[5:14].reshape(3, 3, -1)
+            for j in range(3):
+                for k in range(3):
+                    np.multiply(F[j, 0], R[0, k], out=T[j, k])
+                    T[j, k] += F[j, 1] * R[1, k]
+                    T[j, k] += F[j, 2] * R[2, k]
+            for j in range(3):
+                out[j] = T[j, 0] * b[0] + T[j, 1] * b[1] + T[j, 2] * b[2]
+            out[0:3] *= speed
+            out[5:14] *= speed
+        out[3] = speed
+        np.multiply(speed, self.t[i] - self.t[0], out=out[4])
         return out
 
 
@@ -318,9 +337,7 @@ def find_windows(ctx: Context, modes: tuple[str, ...] = MODES) -> list[Window]:
     for m in modes:
         in_modes |= mode_all == m
     candidate = ctx.usable_without_torquer & ctx.attitude_known & in_modes
-    change = np.zeros(ctx.n, dtype=np.int64)
-    change[1:] = mode_all[1:] != mode_all[:-1]
-    mode_run = np.cumsum(change)
+    mode_run = ctx.mode_run
     stretches = [
         _stretch(ctx, seg, int(mode_run[seg[0]])) for seg in _segments(ctx, candidate, og.max_gap_s)
     ]
@@ -406,7 +423,8 @@ class _Pieces:
         pr = zeros if s.p_ref is None else s.p_ref
         sp = s.speed[:, None]
         grid_vals = np.column_stack([s.mu * sp, s.speed, pm * sp, pr * sp])
-        self.Jg = _window_integrals(s.tg, grid_vals.__getitem__, 10, bounds)
+        grid_rows = np.ascontiguousarray(grid_vals.T)
+        self.Jg = _window_integrals(s.tg, lambda i: grid_rows[:, i], 10, bounds)
         self.starts = np.searchsorted(s.t, bounds[:-1], side="left")
         self.stops = np.searchsorted(s.t, bounds[1:], side="left")
         self.stops[-1] = max(self.stops[-1], s.t.size if bounds[-1] >= s.t[-1] else 0)

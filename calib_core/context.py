@@ -99,7 +99,8 @@ class Context:
         depend on the polynomial degree (``key`` names everything else they depend on, e.g.
         with :meth:`config_key`). Shared by the contexts :meth:`with_config` makes."""
         if key not in self._memo:
-            self._memo[key] = build()
+            value = build()
+            self._memo.setdefault(key, value)  # the first stored wins (threads, estimate_all)
         return self._memo[key]  # type: ignore[no-any-return]
 
     def config_key(self, method: str) -> str:
@@ -232,6 +233,15 @@ class Context:
         rows[ep] = self.lvlh_rows[ep]
         rows[sp] = self.sp_rows[sp]
         return rows
+
+    @cached_property
+    def mode_run(self) -> NDArray[np.int64]:
+        """(N,) the number of mode changes up to each sample: equal for the samples of one
+        run of a mode (between mode changes)."""
+        mode = self.tm.mode
+        change = np.zeros(self.n, dtype=np.int64)
+        change[1:] = mode[1:] != mode[:-1]
+        return np.cumsum(change)
 
     @cached_property
     def attitude_known(self) -> BoolArray:

@@ -29,9 +29,11 @@ __all__ = [
     "ecef_to_spherical",
     "ecef_to_teme",
     "gmst_rad",
+    "lvlh_components",
     "lvlh_rows",
     "matTvec",
     "matvec",
+    "quat_components_body_to_eci",
     "quat_to_rows_body_to_eci",
     "rows_to_quat_wxyz",
     "small_rotation_rows",
@@ -220,6 +222,49 @@ def quat_to_rows_body_to_eci(q_wxyz: ArrayLike) -> FloatArray:
     out[:, 2, 0] = 2.0 * (xz - wy)
     out[:, 2, 1] = 2.0 * (yz + wx)
     out[:, 2, 2] = 1.0 - 2.0 * (xx + yy)
+    return out
+
+
+def quat_components_body_to_eci(q_wxyz: FloatArray) -> FloatArray:
+    """:func:`quat_to_rows_body_to_eci` channel-major: q (4, N) -> R (3, 3, N), each element a
+    contiguous row (for vectorised per-component arithmetic)."""
+    q = np.asarray(q_wxyz, dtype=np.float64)
+    q = q / np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz = x * y, x * z, y * z
+    wx, wy, wz = w * x, w * y, w * z
+    out = np.empty((3, 3, q.shape[1]))
+    out[0, 0] = 1.0 - 2.0 * (yy + zz)
+    out[0, 1] = 2.0 * (xy - wz)
+    out[0, 2] = 2.0 * (xz + wy)
+    out[1, 0] = 2.0 * (xy + wz)
+    out[1, 1] = 1.0 - 2.0 * (xx + zz)
+    out[1, 2] = 2.0 * (yz - wx)
+    out[2, 0] = 2.0 * (xz - wy)
+    out[2, 1] = 2.0 * (yz + wx)
+    out[2, 2] = 1.0 - 2.0 * (xx + yy)
+    return out
+
+
+def lvlh_components(r_km: FloatArray, v_km_s: FloatArray) -> FloatArray:
+    """:func:`lvlh_rows` channel-major: r, v (3, N) -> rows (3, 3, N)."""
+
+    def cross(a: FloatArray, b: FloatArray) -> FloatArray:
+        return np.stack(
+            [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+        )
+
+    def unit(a: FloatArray) -> FloatArray:
+        out: FloatArray = a / np.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+        return out
+
+    out = np.empty((3, 3, r_km.shape[1]))
+    z = out[2]
+    np.negative(unit(r_km), out=z)
+    y = out[1]
+    np.negative(unit(cross(r_km, v_km_s)), out=y)
+    out[0] = cross(y, z)
     return out
 
 

@@ -360,7 +360,7 @@ def estimate_orbit_geometry(ctx: Context) -> EstimateResult:
     reg = ctx.memo((*key, "regressors"), lambda: window_regressors(ctx, windows, rows0))
     rows = dataclasses.replace(rows0, e=e, h=None if reg is None else reg.u)
 
-    used_windows = [w for i, w in enumerate(windows) if np.any(rows.window == i)]
+    used_windows, used_idx = ctx.memo((*key, "used"), lambda: _used(ctx, windows, rows0))
     if used_windows:
         valid_from = min(w.start_unix for w in used_windows)
         valid_to = max(w.end_unix for w in used_windows)
@@ -378,10 +378,6 @@ def estimate_orbit_geometry(ctx: Context) -> EstimateResult:
     if cfg.per_mode:
         per_mode, summary = _per_mode(rows, windows, ctx, basis, summary)
 
-    used_mask = np.zeros(ctx.n, dtype=bool)
-    for w in used_windows:
-        used_mask[w.sample_index] = True
-    used_idx = np.flatnonzero(used_mask)
     poly = BiasPolynomial(degree, summary.coeffs, basis.t0_unix)
     result = EstimateResult(
         method="orbit_geometry",
@@ -399,7 +395,8 @@ def estimate_orbit_geometry(ctx: Context) -> EstimateResult:
         per_mode=per_mode,
         poly=poly,
     )
-    result.residual_rms_nT = _residual_rms(ctx, result, used_idx)
+    rms_idx, rms_ref = ctx.memo((*key, "rms_reference"), lambda: _rms_reference(ctx, used_idx))
+    result.residual_rms_nT = _residual_rms(ctx, result, rms_idx, rms_ref)
     result.diagnostics = {
         **diag_main,
         "window_list": _window_list(used_windows),
@@ -503,14 +500,32 @@ def _median_window_length(windows: list[Window]) -> float:
 _RMS_SAMPLES = 20_000
 
 
-def _residual_rms(ctx: Context, result: EstimateResult, idx: NDArray[np.intp]) -> float | None:
-    """RMS (nT, per component) of the corrected samples against IGRF-14, samples used only."""
-    if idx.size == 0:
-        return None
+def _used(ctx: Context, windows: list[Window], rows: Rows) -> tuple[list[Window], NDArray[np.intp]]:
+    """The windows that give a row, and their samples (sorted indices)."""
+    used_windows = [w for i, w in enumerate(windows) if np.any(rows.window == i)]
+    used_mask = np.zeros(ctx.n, dtype=bool)
+    for w in used_windows:
+        used_mask[w.sample_index] = True
+    return used_windows, np.flatnonzero(used_mask)
+
+
+def _rms_reference(ctx: Context, idx: NDArray[np.intp]) -> tuple[NDArray[np.intp], FloatArray]:
+    """The samples of the residual RMS (an evenly spread subset of ``idx``) and IGRF-14 in the
+    magnetometer frame at them (the same for every degree)."""
     if idx.size > _RMS_SAMPLES:
         idx = idx[:: int(np.ceil(idx.size / _RMS_SAMPLES))]
+    return idx, ctx.b_ref_mag_at(idx) if idx.size else np.zeros((0, 3))
+
+
+def _residual_rms(
+    ctx: Context, result: EstimateResult, idx: NDArray[np.intp], b_ref: FloatArray
+) -> float | None:
+    """RMS (nT, per component) of the corrected samples against IGRF-14 (``b_ref`` at the
+    samples ``idx``, of those used)."""
+    if idx.size == 0:
+        return None
     corr = result.correction_nT(ctx.t[idx], ctx.tm.mode[idx])
-    resid = ctx.tm.b_nT[idx] - corr - ctx.b_ref_mag_at(idx)
+    resid = ctx.tm.b_nT[idx] - corr - b_ref
     good = np.isfinite(resid).all(axis=1)
     if not np.any(good):
         return None

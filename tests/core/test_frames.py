@@ -12,9 +12,11 @@ from calib_core.frames import (
     ecef_to_spherical,
     ecef_to_teme,
     gmst_rad,
+    lvlh_components,
     lvlh_rows,
     matTvec,
     matvec,
+    quat_components_body_to_eci,
     quat_to_rows_body_to_eci,
     rows_to_quat_wxyz,
     small_rotation_rows,
@@ -273,3 +275,19 @@ def test_output_shapes(n: int) -> None:
     assert small_rotation_rows(r * 1e-8).shape == (n, 3, 3)
     assert all(a.shape == (n,) for a in ecef_to_spherical(r))
     assert spherical_to_ecef_vectors(t, t, t, t, t).shape == (n, 3)
+
+
+def test_channel_major_frames_equal_the_per_sample_matrices() -> None:
+    """lvlh_components / quat_components_body_to_eci (component rows) against lvlh_rows /
+    quat_to_rows_body_to_eci (per-sample 3x3), to round-off, orbit and attitude at random."""
+    rng = np.random.default_rng(7)
+    r = rng.normal(size=(500, 3)) * 7000.0
+    v = rng.normal(size=(500, 3)) * 7.5
+    q = rng.normal(size=(500, 4)) * 3.0  # not normalised: both normalise
+    F = lvlh_components(np.ascontiguousarray(r.T), np.ascontiguousarray(v.T))
+    R = quat_components_body_to_eci(np.ascontiguousarray(q.T))
+    assert F.shape == R.shape == (3, 3, 500)
+    np.testing.assert_allclose(np.moveaxis(F, -1, 0), lvlh_rows(r, v), rtol=0, atol=1e-14)
+    np.testing.assert_allclose(
+        np.moveaxis(R, -1, 0), quat_to_rows_body_to_eci(q), rtol=0, atol=1e-14
+    )
