@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -11,6 +12,7 @@ import numpy as np
 from ._oem_model import Oem
 from .config import AUTO_MAX_DEGREE, METHODS, EstimationConfig
 from .context import Context, EstimationInputError
+from .igrf import thread_budget
 from .result import EstimateResult
 from .selection import GeomagneticIndices
 from .telemetry import Telemetry
@@ -191,27 +193,73 @@ def estimate_all(
     progress: ProgressFn | None = None,
     indices: GeomagneticIndices | None = None,
     oems: Sequence[Oem] = (),
+    threads: int | None = None,
 ) -> Comparison:
     """Run every applicable method on the same data with one geometry: the ephemeris, attitude,
-    Sun and IGRF-14 field computed for the first method are reused by the others."""
+    Sun and IGRF-14 field are computed once and reused by every method.
+
+    ``threads``: the methods run side by side in up to this many threads (None: the thread
+    budget of :func:`calib_core.set_igrf_threads`, one per core unless a job worker limits
+    it; 1: one after the other). numpy and scipy release the GIL in their heavy loops. The
+    results are the same either way, bit for bit: after the shared geometry is computed each
+    method only reads it."""
     say = progress or (lambda _msg: None)
     say(f"preparing geometry for {len(tm)} samples")
     base = Context(tm, tles, config, indices, oems=oems)
+    applicable = applicable_methods(tm)
+    runnable = [m for m in METHODS if m in applicable]
+    n_threads = min(thread_budget() if threads is None else max(int(threads), 1), len(runnable))
+    outcomes: dict[str, EstimateResult | str] = {}
+    if n_threads > 1:
+        _prepare_shared(base, runnable)
+        say(f"running {', '.join(runnable)} side by side")
+        contexts = {m: base.with_config(config.with_method(m)) for m in runnable}
+        with ThreadPoolExecutor(max_workers=n_threads, thread_name_prefix="estimate") as pool:
+            futures = {m: pool.submit(_run_caught, m, contexts[m]) for m in runnable}
+            outcomes = {m: futures[m].result() for m in runnable}
+    else:
+        for m in runnable:
+            say(f"running {m}")
+            ctx = base.with_config(config.with_method(m))
+            outcomes[m] = _run_caught(m, ctx)
+            base.adopt_all(ctx)  # the next method starts from the geometry computed so far
     results: dict[str, EstimateResult] = {}
     skipped: dict[str, str] = {}
-    applicable = applicable_methods(tm)
     for m in METHODS:
+        out = outcomes.get(m)
         if m not in applicable:
             skipped[m] = (
                 "no quaternions in the data" if m == "attitude_ls" else "no earth/sun mode data"
             )
-            continue
-        say(f"running {m}")
-        ctx = base.with_config(config.with_method(m))
-        try:
-            results[m] = _run(m, ctx)
-            results[m].ephemeris_sources = ctx.ephemeris_sources
-        except EstimationInputError as exc:
-            skipped[m] = str(exc)
-        base.adopt_all(ctx)  # the next method starts from the geometry computed so far
+        elif isinstance(out, EstimateResult):
+            results[m] = out
+        else:
+            skipped[m] = str(out)
     return Comparison(results=results, skipped=skipped)
+
+
+def _run_caught(method: str, ctx: Context) -> EstimateResult | str:
+    """The method's result, or why the data do not support it."""
+    try:
+        result = _run(method, ctx)
+    except EstimationInputError as exc:
+        return str(exc)
+    result.ephemeris_sources = ctx.ephemeris_sources
+    return result
+
+
+def _prepare_shared(base: Context, methods: list[str]) -> None:
+    """Compute the geometry that more than one method reads, once, before they run side by
+    side (each then starts from a copy of ``base``)."""
+    cfg = base.config
+    try:
+        _ = (base.usable_without_torquer, base.attitude_known, base.b_body_nT, base.noise_nT)
+        _ = (base.mode_run, base.ephemeris_kinds)
+        if "twostep" in methods or "attitude_ls" in methods:
+            _ = base.igrf_field
+        if "twostep" in methods:
+            base.companion_blocks(cfg.twostep.max_rate_Hz, attitude=False)
+        if "attitude_ls" in methods:
+            base.companion_blocks(cfg.attitude_ls.max_rate_Hz, attitude=True)
+    except EstimationInputError:
+        pass  # each method reports it

@@ -295,9 +295,10 @@ _threads: list[int | None] = [None]
 
 
 def set_igrf_threads(n: int | None) -> None:
-    """The threads a synthesis of more than one chunk of points may use: ``n`` (1: only the
-    calling thread), or None for one per core (the default). A process that runs one job per
-    core (a job worker) sets 1, as it limits its BLAS threads."""
+    """The threads a synthesis of more than one chunk of points, and ``estimate_all`` running
+    its methods side by side, may use: ``n`` (1: only the calling thread), or None for one per
+    core (the default). A process that runs one job per core (a job worker) sets 1, as it
+    limits its BLAS threads."""
     if n is not None and n < 1:
         raise ValueError(f"igrf threads must be >= 1 or None, got {n}")
     _threads[0] = n
@@ -305,6 +306,12 @@ def set_igrf_threads(n: int | None) -> None:
 
 def _cores() -> int:
     return _threads[0] or os.cpu_count() or 1
+
+
+def thread_budget() -> int:
+    """The threads calib_core's parallel work may use: the IGRF synthesis and the methods of
+    :func:`calib_core.estimate.estimate_all` (:func:`set_igrf_threads`; default one per core)."""
+    return _cores()
 
 
 @functools.cache

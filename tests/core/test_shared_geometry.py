@@ -4,6 +4,7 @@ IGRF-14 synthesis of the grid, and results identical (bit for bit) to each metho
 from __future__ import annotations
 
 import dataclasses
+import json
 from typing import Any
 
 import numpy as np
@@ -56,3 +57,45 @@ def test_estimate_all_shares_one_geometry(per_mode: bool, monkeypatch: pytest.Mo
         assert shared.to_dict() == alone.to_dict(), method
     # each method alone computed its own (orbit_geometry needs no IGRF grid)
     assert calls["propagate"] == 4 and calls["igrf"] == 3
+
+
+@pytest.mark.parametrize("per_mode", [False, True])
+def test_estimate_all_side_by_side_equals_one_after_the_other(per_mode: bool) -> None:
+    """The methods run in threads (``threads`` > 1) give exactly the results of running them
+    one after the other (``threads=1``): the full sensor model, ``poly_degree: auto`` (memoised
+    reductions, split-half checks) and SGP4 from the TLE."""
+    sim = simulate(
+        SimulationSpec(
+            start_unix=iso_to_unix("2026-03-20T00:00:00Z"),
+            hours=8.0,
+            step_s=2.0,
+            schedule=schedule_for("mixed", ep_hours=3.0, sp_hours=1.0),
+            drift_nT_per_day=(40.0, -40.0, 40.0),
+            temperature_amplitude_K=12.0,
+            temperature_coeff_nT_per_K=(5.0, -5.0, 5.0),
+            time_shift_s=0.3,
+        )
+    )
+    tm = dataclasses.replace(sim.telemetry, r_km=None, v_km_s=None)
+    cfg = EstimationConfig.from_dict(
+        {
+            "estimation": {
+                "per_mode": per_mode,
+                "poly_degree": "auto",
+                "regressors": ["temperature"],
+                "twostep": {"full": True},
+                "attitude_ls": {"full": True, "time_shift": True},
+            }
+        }
+    )
+    threaded = estimate_all(dataclasses.replace(tm), [sim.tle], cfg, threads=3)
+    sequential = estimate_all(dataclasses.replace(tm), [sim.tle], cfg, threads=1)
+    assert set(threaded.results) == {"orbit_geometry", "twostep", "attitude_ls"}
+    assert json.dumps(threaded.to_dict(), sort_keys=True) == json.dumps(
+        sequential.to_dict(), sort_keys=True
+    )
+    for method, res in threaded.results.items():
+        other = sequential.results[method]
+        for field in ("bias_nT", "sigma_nT", "valid_axes"):
+            a, b = getattr(res, field), getattr(other, field)
+            assert a.tobytes() == b.tobytes(), (method, field)
