@@ -55,11 +55,15 @@ def ephemeris_states(
     if todo.size and tles:
         rt, vt, ok = propagate(tles, t[todo])
         which = nearest_element_set(tles, t[todo])
-        got = todo[ok]
-        r[got], v[got] = rt[ok], vt[ok]
         base = len(labels)
         labels.extend(e.label for e in tles)
-        src[got] = base + which[ok]
+        if todo.size == n and bool(np.all(ok)):  # every sample from the TLEs: no scatter
+            r, v = np.asarray(rt, dtype=np.float64), np.asarray(vt, dtype=np.float64)
+            src = base + np.asarray(which, dtype=np.intp)
+        else:
+            got = todo[ok]
+            r[got], v[got] = rt[ok], vt[ok]
+            src[got] = base + which[ok]
     return r, v, np.asarray(src >= 0), src, labels
 
 

@@ -124,9 +124,11 @@ def _reduce(ctx: Context) -> _Reduced:
         Rd = matvec(ref.rows, ring_current_axis_by_block(blocks)) @ ctx.mount
     return _Reduced(
         blocks=blocks,
-        terms=make_terms(ctx, blocks, 0),
-        period_s=orbit_period_s(ctx.r_km, ctx.v_km_s, blocks.index),
-        B=blocks.mean(ctx.tm.b_nT),
+        terms=ctx.for_blocks(blocks, "terms", lambda: make_terms(ctx, blocks, 0)),
+        period_s=ctx.for_blocks(
+            blocks, "period", lambda: orbit_period_s(ctx.r_km, ctx.v_km_s, blocks.index)
+        ),
+        B=ctx.for_blocks(blocks, "b_mean", lambda: blocks.mean(ctx.tm.b_nT)),
         R=R,
         Rd=Rd,
         rdot=block_rate(R, blocks) if ac.time_shift else None,

@@ -103,6 +103,14 @@ class Context:
             self._memo.setdefault(key, value)  # the first stored wins (threads, estimate_all)
         return self._memo[key]  # type: ignore[no-any-return]
 
+    def for_blocks(self, blocks: Blocks, name: str, build: Callable[[], _T]) -> _T:
+        """``build()`` for this ``blocks`` object, once (:meth:`memo`): reductions of the block
+        plan that ``twostep`` and ``attitude_ls`` share (block means of the field, the drift
+        and regressor basis, the orbit period). The entry holds ``blocks``, so its id stays
+        unique while the entry lives."""
+        held, value = self.memo(("for_blocks", id(blocks), name), lambda: (blocks, build()))
+        return value if held is blocks else build()
+
     def config_key(self, method: str) -> str:
         """The configuration of ``method`` without its polynomial degree (a :meth:`memo` key)."""
         cfg = self.config.with_degree(method, 0).with_method(method)

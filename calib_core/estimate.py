@@ -215,7 +215,10 @@ def estimate_all(
         say(f"running {', '.join(runnable)} side by side")
         contexts = {m: base.with_config(config.with_method(m)) for m in runnable}
         with ThreadPoolExecutor(max_workers=n_threads, thread_name_prefix="estimate") as pool:
-            futures = {m: pool.submit(_run_caught, m, contexts[m]) for m in runnable}
+            # the longest first: the others share the remaining threads meanwhile
+            order = [m for m in _LONGEST_FIRST if m in runnable]
+            order += [m for m in runnable if m not in order]
+            futures = {m: pool.submit(_run_caught, m, contexts[m]) for m in order}
             outcomes = {m: futures[m].result() for m in runnable}
     else:
         for m in runnable:
@@ -236,6 +239,10 @@ def estimate_all(
         else:
             skipped[m] = str(out)
     return Comparison(results=results, skipped=skipped)
+
+
+#: the methods by their usual run time, the longest first (the order of the threads' work)
+_LONGEST_FIRST = ("attitude_ls", "orbit_geometry", "twostep")
 
 
 def _run_caught(method: str, ctx: Context) -> EstimateResult | str:
