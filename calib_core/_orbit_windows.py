@@ -332,12 +332,11 @@ def find_windows(ctx: Context, modes: tuple[str, ...] = MODES) -> list[Window]:
     contiguous stretches only.
     """
     og = ctx.config.orbit_geometry
-    mode_all = ctx.tm.mode
-    in_modes = np.zeros(ctx.n, dtype=bool)
-    for m in modes:
-        in_modes |= mode_all == m
-    candidate = ctx.usable_without_torquer & ctx.attitude_known & in_modes
     mode_run = ctx.mode_run
+    # the mode of each run, then of each sample: no string comparison per sample
+    run_starts = np.flatnonzero(np.r_[True, mode_run[1:] != mode_run[:-1]])
+    run_in_modes = np.isin(ctx.tm.mode[run_starts], modes)
+    candidate = ctx.usable_without_torquer & ctx.attitude_known & run_in_modes[mode_run]
     stretches = [
         _stretch(ctx, seg, int(mode_run[seg[0]])) for seg in _segments(ctx, candidate, og.max_gap_s)
     ]
