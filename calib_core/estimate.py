@@ -212,12 +212,13 @@ def estimate_all(
     outcomes: dict[str, EstimateResult | str] = {}
     if n_threads > 1:
         _prepare_shared(base, runnable)
-        say(f"running {', '.join(runnable)} side by side")
         contexts = {m: base.with_config(config.with_method(m)) for m in runnable}
+        # the longest first: the others share the remaining threads meanwhile
+        order = [m for m in _LONGEST_FIRST if m in runnable]
+        order += [m for m in runnable if m not in order]
+        for m in order:  # progress from the calling thread only
+            say(f"running {m} (side by side, {n_threads} threads)")
         with ThreadPoolExecutor(max_workers=n_threads, thread_name_prefix="estimate") as pool:
-            # the longest first: the others share the remaining threads meanwhile
-            order = [m for m in _LONGEST_FIRST if m in runnable]
-            order += [m for m in runnable if m not in order]
             futures = {m: pool.submit(_run_caught, m, contexts[m]) for m in order}
             outcomes = {m: futures[m].result() for m in runnable}
     else:
