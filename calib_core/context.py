@@ -99,8 +99,17 @@ class Context:
         depend on the polynomial degree (``key`` names everything else they depend on, e.g.
         with :meth:`config_key`). Shared by the contexts :meth:`with_config` makes."""
         if key not in self._memo:
-            self._memo[key] = build()
+            value = build()
+            self._memo.setdefault(key, value)  # the first stored wins (threads, estimate_all)
         return self._memo[key]  # type: ignore[no-any-return]
+
+    def for_blocks(self, blocks: Blocks, name: str, build: Callable[[], _T]) -> _T:
+        """``build()`` for this ``blocks`` object, once (:meth:`memo`): reductions of the block
+        plan that ``twostep`` and ``attitude_ls`` share (block means of the field, the drift
+        and regressor basis, the orbit period). The entry holds ``blocks``, so its id stays
+        unique while the entry lives."""
+        held, value = self.memo(("for_blocks", id(blocks), name), lambda: (blocks, build()))
+        return value if held is blocks else build()
 
     def config_key(self, method: str) -> str:
         """The configuration of ``method`` without its polynomial degree (a :meth:`memo` key)."""
@@ -232,6 +241,15 @@ class Context:
         rows[ep] = self.lvlh_rows[ep]
         rows[sp] = self.sp_rows[sp]
         return rows
+
+    @cached_property
+    def mode_run(self) -> NDArray[np.int64]:
+        """(N,) the number of mode changes up to each sample: equal for the samples of one
+        run of a mode (between mode changes)."""
+        mode = self.tm.mode
+        change = np.zeros(self.n, dtype=np.int64)
+        change[1:] = mode[1:] != mode[:-1]
+        return np.cumsum(change)
 
     @cached_property
     def attitude_known(self) -> BoolArray:
