@@ -24,8 +24,9 @@ with the full model included).
 ``--all-rounds K`` then times ``estimate_all`` (method ``all``: one shared geometry) side by
 side with each single method, K rounds, and prints per round the ratio of ``all`` to the
 slowest single method of that round, min / median / max. Target <= 1.5. ``all`` runs the
-methods side by side in threads (the default thread budget, ``calib_core.set_igrf_threads``);
-``all_seq`` one after the other (``threads=1``); the two must give identical results.
+methods one after the other (the default, ``threads=1``); ``all_threads`` side by side in
+threads (``threads=None``: the thread budget, ``calib_core.set_igrf_threads``); the two must
+give identical results.
 
 ``--clock cpu`` times with the process's CPU time (all threads) instead of the wall clock: on a
 shared machine the wall clock mostly measures the other processes.
@@ -160,10 +161,11 @@ def main() -> None:
 
 def _compare_all(tm: Any, tle: Any, cfg: EstimationConfig, methods: list[str], k: int) -> None:
     """``estimate_all`` against the slowest single method, timed side by side per round: with
-    its methods side by side in threads (the default) and one after the other (threads=1)."""
-    ratios: dict[str, list[float]] = {"all": [], "all_seq": []}
+    its methods one after the other (the default) and side by side in threads (``threads=None``:
+    one per core)."""
+    ratios: dict[str, list[float]] = {"all": [], "all_threads": []}
     rounds: list[dict[str, float]] = []
-    all_times: dict[str, list[float]] = {"all": [], "all_seq": []}
+    all_times: dict[str, list[float]] = {"all": [], "all_threads": []}
     same = True
     for i in range(k):
         single = {}
@@ -174,19 +176,19 @@ def _compare_all(tm: Any, tle: Any, cfg: EstimationConfig, methods: list[str], k
             single[method] = _clock() - t1
         slowest = max(single, key=lambda m: single[m])
         out = {}
-        for name, threads in (("all", None), ("all_seq", 1)):
+        for name, threads in (("all", 1), ("all_threads", None)):
             gc.collect()
             t1 = _clock()
             out[name] = estimate_all(dataclasses.replace(tm), [tle], cfg, threads=threads)
             all_times[name].append(_clock() - t1)
             ratios[name].append(all_times[name][-1] / single[slowest])
-        same &= out["all"].to_dict() == out["all_seq"].to_dict()
+        same &= out["all"].to_dict() == out["all_threads"].to_dict()
         rounds.append(single)
         each = ", ".join(f"{m} {s:.3f} s" for m, s in single.items())
         print(
-            f"round {i + 1}: all {all_times['all'][-1]:.3f} s, all_seq "
-            f"{all_times['all_seq'][-1]:.3f} s; {each}; all / {slowest} "
-            f"{ratios['all'][-1]:.2f}, all_seq / {slowest} {ratios['all_seq'][-1]:.2f}"
+            f"round {i + 1}: all {all_times['all'][-1]:.3f} s, all_threads "
+            f"{all_times['all_threads'][-1]:.3f} s; {each}; all / {slowest} "
+            f"{ratios['all'][-1]:.2f}, all_threads / {slowest} {ratios['all_threads'][-1]:.2f}"
         )
     for name, r in ratios.items():
         r.sort()
@@ -194,7 +196,7 @@ def _compare_all(tm: Any, tle: Any, cfg: EstimationConfig, methods: list[str], k
             f"RATIO {name} / slowest single method: min {r[0]:.2f} median "
             f"{r[len(r) // 2]:.2f} max {r[-1]:.2f} (target <= 1.5)"
         )
-    print(f"all (threads) and all_seq (threads=1) results identical: {same}")
+    print(f"all (threads=1) and all_threads (threads=None) results identical: {same}")
     series = [*((m, [r[m] for r in rounds]) for m in methods), *all_times.items()]
     for name, vals in series:
         v = sorted(vals)

@@ -193,16 +193,17 @@ def estimate_all(
     progress: ProgressFn | None = None,
     indices: GeomagneticIndices | None = None,
     oems: Sequence[Oem] = (),
-    threads: int | None = None,
+    threads: int | None = 1,
 ) -> Comparison:
     """Run every applicable method on the same data with one geometry: the ephemeris, attitude,
     Sun and IGRF-14 field are computed once and reused by every method.
 
     ``threads``: the methods run side by side in up to this many threads (None: the thread
     budget of :func:`calib_core.set_igrf_threads`, one per core unless a job worker limits
-    it; 1: one after the other). numpy and scipy release the GIL in their heavy loops. The
-    results are the same either way, bit for bit: after the shared geometry is computed each
-    method only reads it."""
+    it; 1, the default: one after the other). The results are the same either way, bit for
+    bit: after the shared geometry is computed each method only reads it. On a 10 Hz day
+    on 2 cores the threads gained nothing (the methods hold the GIL between their short
+    numpy operations; ``python bench/estimate.py --all-rounds 3``), hence the default."""
     say = progress or (lambda _msg: None)
     say(f"preparing geometry for {len(tm)} samples")
     base = Context(tm, tles, config, indices, oems=oems)
