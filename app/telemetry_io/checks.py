@@ -208,9 +208,17 @@ def stacked(cols: dict[str, NDArray[np.float64]], names: Sequence[str]) -> NDArr
     return np.column_stack([cols[c] for c in names])
 
 
-def _first_true(mask: NDArray[np.bool_]) -> int | None:
-    if mask.size and mask.any():
-        return int(np.argmax(mask))
+#: Rows a value rule checks at once (bounds the temporaries of the checks to a few MB).
+CHECK_ROWS = 1 << 16
+
+
+def _first_row(n: int, mask_of: Callable[[int, int], NDArray[np.bool_]]) -> int | None:
+    """The first row ``i < n`` where ``mask_of(lo, hi)`` (the rule on rows ``lo:hi``) holds,
+    checked per block of :data:`CHECK_ROWS` rows."""
+    for lo in range(0, n, CHECK_ROWS):
+        mask = mask_of(lo, min(n, lo + CHECK_ROWS))
+        if mask.any():
+            return lo + int(np.argmax(mask))
     return None
 
 
@@ -229,7 +237,8 @@ def build(cols: dict[str, NDArray[np.float64]], mode: Mode, opts: Options, n: in
         t = cols["time"]
         found.add(
             3,
-            (t < T_MIN_UNIX) | (t >= T_MAX_UNIX),
+            n,
+            lambda lo, hi: (t[lo:hi] < T_MIN_UNIX) | (t[lo:hi] >= T_MAX_UNIX),
             "time",
             lambda i: f"time {t[i]!r} is outside 1900-2199 (Unix seconds expected)",
         )
@@ -260,14 +269,19 @@ def build(cols: dict[str, NDArray[np.float64]], mode: Mode, opts: Options, n: in
 
 
 def _sensor_range_rule(found: _Findings, b: NDArray[np.float64], opts: Options) -> None:
-    """|B| within the sensor range (rule 4); the norms are kept only for a failing row."""
-    bnorm = np.sqrt(np.einsum("ij,ij->i", b, b))
+    """|B| within the sensor range (rule 4), per block of rows."""
+
+    def norms(lo: int, hi: int) -> NDArray[np.float64]:
+        return np.asarray(np.sqrt(np.einsum("ij,ij->i", b[lo:hi], b[lo:hi])), np.float64)
+
     found.add(
         4,
-        bnorm > opts.sensor_range_nT,
+        len(b),
+        lambda lo, hi: norms(lo, hi) > opts.sensor_range_nT,
         ",".join(B_COLUMNS),
         lambda i: (
-            f"|B| = {bnorm[i]:.3f} nT exceeds the sensor range of {opts.sensor_range_nT:g} nT"
+            f"|B| = {norms(i, i + 1)[0]:.3f} nT exceeds the sensor range of "
+            f"{opts.sensor_range_nT:g} nT"
         ),
     )
 
@@ -279,9 +293,16 @@ class _Findings:
         self.found: list[tuple[int, int, str, Callable[[], str]]] = []
 
     def add(
-        self, rule: int, mask: NDArray[np.bool_], column: str, msg: Callable[[int], str]
+        self,
+        rule: int,
+        n: int,
+        mask_of: Callable[[int, int], NDArray[np.bool_]],
+        column: str,
+        msg: Callable[[int], str],
     ) -> None:
-        i = _first_true(mask)
+        """Rule ``rule`` over ``n`` rows: ``mask_of(lo, hi)`` flags the failing rows of
+        ``lo:hi``; ``msg(i)`` is the message of the first failing row ``i``."""
+        i = _first_row(n, mask_of)
         if i is not None:
             self.found.append((i, rule, column, lambda: msg(i)))
 
@@ -289,6 +310,10 @@ class _Findings:
         if self.found:
             i, _, column, msg = min(self.found, key=lambda f: (f[0], f[1]))
             raise CellError(i, column, msg())
+
+
+def _finite_mask(a: NDArray[np.float64]) -> Callable[[int, int], NDArray[np.bool_]]:
+    return lambda lo, hi: ~np.isfinite(a[lo:hi])
 
 
 def _nonfinite(a: NDArray[np.float64]) -> Callable[[int], str]:
@@ -299,10 +324,17 @@ def _cell_rules(found: _Findings, cols: dict[str, NDArray[np.float64]], mode: Mo
     """NaN/inf anywhere, ``mtq`` not 0/1, bad mode labels (rules 0-2)."""
     for name in (*ALL_COLUMNS, *sorted(k for k in cols if HK_NAME.fullmatch(k))):
         if name in cols:
-            found.add(0, ~np.isfinite(cols[name]), name, _nonfinite(cols[name]))
+            a = cols[name]
+            found.add(0, len(a), _finite_mask(a), name, _nonfinite(a))
     if "mtq" in cols:
         m = cols["mtq"]
-        found.add(1, (m != 0) & (m != 1), "mtq", lambda i: f"mtq must be 0 or 1, got {m[i]:g}")
+        found.add(
+            1,
+            len(m),
+            lambda lo, hi: (m[lo:hi] != 0) & (m[lo:hi] != 1),
+            "mtq",
+            lambda i: f"mtq must be 0 or 1, got {m[i]:g}",
+        )
     bad_labels = {}
     for code, lab in enumerate(mode.labels):
         if lab == "":
@@ -312,13 +344,23 @@ def _cell_rules(found: _Findings, cols: dict[str, NDArray[np.float64]], mode: Mo
         elif len(lab) > MAX_MODE_LABEL:
             bad_labels[code] = f"mode label longer than {MAX_MODE_LABEL} characters"
     if bad_labels:
-        codes = mode.codes
-        found.add(2, np.isin(codes, list(bad_labels)), "mode", lambda i: bad_labels[int(codes[i])])
+        codes, bad = mode.codes, list(bad_labels)
+        found.add(
+            2,
+            len(codes),
+            lambda lo, hi: np.isin(codes[lo:hi], bad),
+            "mode",
+            lambda i: bad_labels[int(codes[i])],
+        )
 
 
 def _increasing_rule(found: _Findings, t: NDArray[np.float64]) -> None:
     """Times strictly increasing (rule 5); a duplicate or an earlier time names the later row."""
-    nonincr = np.concatenate([[False], np.diff(t) <= 0])
+
+    def nonincr(lo: int, hi: int) -> NDArray[np.bool_]:
+        if lo == 0:
+            return np.concatenate([[False], np.diff(t[:hi]) <= 0])
+        return np.diff(t[lo - 1 : hi]) <= 0
 
     def time_msg(i: int) -> str:
         what = "duplicates" if t[i] == t[i - 1] else "is earlier than"
@@ -327,7 +369,7 @@ def _increasing_rule(found: _Findings, t: NDArray[np.float64]) -> None:
             "times must be strictly increasing"
         )
 
-    found.add(5, nonincr, "time", time_msg)
+    found.add(5, len(t), nonincr, "time", time_msg)
 
 
 def _quaternion_rule(
@@ -341,7 +383,8 @@ def _quaternion_rule(
     qn = np.sqrt(np.einsum("ij,ij->i", q, q))
     found.add(
         6,
-        np.abs(qn - 1.0) > opts.quaternion_tolerance,
+        len(qn),
+        lambda lo, hi: np.abs(qn[lo:hi] - 1.0) > opts.quaternion_tolerance,
         ",".join(QUATERNION_COLUMNS),
         lambda i: (
             f"quaternion norm {qn[i]:.6g} differs from 1 by more than {opts.quaternion_tolerance:g}"

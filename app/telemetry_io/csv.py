@@ -1,10 +1,13 @@
 """CSV passes: a header row, then one sample per record (UTF-8, optional BOM, ``\n``/``\r\n``).
 
-Fast path: ``pyarrow.csv`` with explicit column types (multi-threaded), vectorised checks. On
-any failure, and when a number cell carries surrounding spaces or tabs (which Arrow's number
-reader trims, though they are not allowed), the body is parsed again by a slow precise
-pass (Python ``csv``) that locates the physical line; both passes share the number parser
-(Arrow's cast) and all value checks.
+Fast path: ``pyarrow.csv``'s streaming reader with explicit column types (blocks parsed ahead
+on Arrow's threads), each record batch (about ``_CSV_BLOCK_BYTES`` of body) converted straight
+into the final arrays, allocated once for the body's line count, and freed: the peak is the
+final arrays and a few batches, not the body's Arrow table; vectorised checks. On any
+failure, and when a number cell carries surrounding spaces or tabs (which Arrow's number
+reader trims, though they are not allowed), the body is parsed again by a slow precise pass
+(Python ``csv``) that locates the physical line; both passes share the number parser (Arrow's
+cast) and all value checks.
 """
 
 from __future__ import annotations
@@ -12,7 +15,8 @@ from __future__ import annotations
 import csv
 import io
 from array import array
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -34,10 +38,10 @@ from .checks import (
     stack_for,
 )
 from .errors import CellError, PassTooLarge, PassValidationError, show
-from .times import parse_time_chunks, parse_time_strings
+from .times import parse_time_strings
 
 _CSV_BLOCK_ROWS = 65_536
-_CSV_BLOCK_BYTES = 4 << 20
+_CSV_BLOCK_BYTES = 1 << 20
 _BOM = b"\xef\xbb\xbf"
 #: A space or tab next to a field boundary: a cell that may be a padded number.
 _PADDING = tuple(w + s for w in (b" ", b"\t") for s in (b",", b"\n", b"\r")) + tuple(
@@ -103,11 +107,13 @@ def _arrow_csv_type(name: str) -> pa.DataType:
     return pa.float64()
 
 
-def _read_arrow(
+def _open_arrow(
     body: bytes, header: list[str], types: dict[str, pa.DataType], include: list[str]
-) -> pa.Table:
+) -> Iterator[pa.RecordBatch]:
+    """The record batches (about ``_CSV_BLOCK_BYTES`` of body each) of the columns
+    ``include``, read as they are asked for; any Arrow error raises FastPathError."""
     try:
-        return pacsv.read_csv(
+        reader = pacsv.open_csv(
             pa.BufferReader(body),
             read_options=pacsv.ReadOptions(
                 column_names=header, skip_rows=1, use_threads=True, block_size=_CSV_BLOCK_BYTES
@@ -122,57 +128,128 @@ def _read_arrow(
                 check_utf8=True,
             ),
         )
+        yield from reader
     except (pa.ArrowInvalid, pa.ArrowNotImplementedError, pa.ArrowTypeError):
         raise FastPathError() from None
 
 
 def _has_padded_number(body: bytes, header: list[str]) -> bool:
     """Whether a numeric cell has surrounding spaces or tabs (Arrow's number reader trims
-    them); read again as text only when the body holds a blank next to a field boundary."""
+    them); read again as text, one batch at a time, only when the body holds a blank next to
+    a field boundary."""
     if not _may_be_padded(body):
         return False
     numeric = [h for h in header if h not in ("time", "mode")]
-    table = _read_arrow(body, header, dict.fromkeys(numeric, pa.string()), numeric)
-    return any(
-        pc.any(pc.match_substring_regex(table.column(h), r"^[ \t]|[ \t]$")).as_py() for h in numeric
-    )
+    for batch in _open_arrow(body, header, dict.fromkeys(numeric, pa.string()), numeric):
+        for h in numeric:
+            if pc.any(pc.match_substring_regex(batch.column(h), r"^[ \t]|[ \t]$")).as_py():
+                return True
+    return False
+
+
+def _row_capacity(body: bytes, opts: Options) -> int:
+    """The most data rows the body can hold on the fast path (a record per line, no line break
+    inside a value; blank lines hold none), at most the row limit."""
+    u = np.frombuffer(body, dtype=np.uint8)
+    step = 1 << 20
+    breaks = sum(int(np.count_nonzero(u[i : i + step] == 10)) for i in range(0, u.size, step))
+    lines = breaks + (0 if body.endswith(b"\n") else 1)
+    return max(0, min(lines - 1, opts.max_samples))
+
+
+class _FastColumns:
+    """The final arrays of the fast path, allocated once for :func:`_row_capacity` rows (pages
+    never written are never resident) and filled one Arrow batch at a time, so that the body's
+    Arrow form is held for one batch only. ``failed``: a batch the fast path cannot convert
+    (a null, a cell error); the later batches are only counted (the row limit comes first)."""
+
+    def __init__(self, header: list[str], capacity: int) -> None:
+        self.capacity = capacity
+        self.stacks: dict[tuple[str, ...], NDArray[np.float64]] = {}
+        self.numbers: dict[str, NDArray[np.float64]] = {}
+        for h in header:
+            if h not in ("time", "mode"):
+                dest = stack_for(h, capacity, self.stacks)
+                self.numbers[h] = np.empty(capacity) if dest is None else dest
+        self.time = np.empty(capacity)
+        self.fmt: str | None = None
+        self.labels: dict[str, int] = {}
+        self.codes: NDArray[np.integer[Any]] = np.empty(capacity, np.uint8)
+        self.rows = 0
+        self.failed = False
+
+    def add(self, batch: pa.RecordBatch) -> None:
+        lo, hi = self.rows, self.rows + batch.num_rows
+        self.rows = hi
+        # more rows than lines (a lone carriage return): the slow pass reads them
+        self.failed |= hi > self.capacity
+        if self.failed:
+            return
+        if any(c.null_count for c in batch.columns):
+            self.failed = True
+            return
+        for h, dest in self.numbers.items():
+            dest[lo:hi] = batch.column(h).to_numpy(zero_copy_only=False)
+        try:
+            self.time[lo:hi], self.fmt = parse_time_strings(batch.column("time"), self.fmt)
+        except CellError:
+            self.failed = True
+            return
+        self._add_modes(batch.column("mode"), lo, hi)
+
+    def _add_modes(self, col: pa.DictionaryArray, lo: int, hi: int) -> None:
+        labels = self.labels
+        local = [labels.setdefault(str(v), len(labels)) for v in col.dictionary.to_pylist()]
+        idx = np.asarray(col.indices.to_numpy(zero_copy_only=False))
+        remap = np.asarray(local, dtype=np.int32)
+        if remap.size and not np.array_equal(remap, np.arange(remap.size)):
+            idx = remap[idx]
+        if len(self.labels) > 256 and self.codes.dtype == np.uint8:
+            self.codes = self.codes.astype(np.int32)
+        self.codes[lo:hi] = idx
+
+    def columns(self) -> tuple[dict[str, NDArray[np.float64]], Mode]:
+        """The filled arrays (``rows`` of them; cut to size, one at a time, when blank lines
+        left some capacity unused) and the modes."""
+        n = self.rows
+
+        def cut(a: Any) -> Any:
+            return a if len(a) == n else np.ascontiguousarray(a[:n])
+
+        cols: dict[str, NDArray[np.float64]] = {}
+        for h in self.numbers:
+            group = next((g for g in self.stacks if h in g), None)
+            if group is None:
+                cols[h] = cut(self.numbers[h])
+            else:
+                self.stacks[group] = stack = cut(self.stacks[group])
+                cols[h] = stack[:, group.index(h)]
+        cols["time"] = cut(self.time)
+        self.numbers, self.stacks = {}, {}
+        self.time = np.empty(0)
+        mode = Mode(list(self.labels), cut(self.codes))
+        return cols, mode
 
 
 def _parse_csv_fast(body: bytes, header: list[str], opts: Options) -> Telemetry:
     if _has_padded_number(body, header):
         raise FastPathError()
-    table = _read_arrow(body, header, {h: _arrow_csv_type(h) for h in header}, header)
-    n = table.num_rows
+    out = _FastColumns(header, _row_capacity(body, opts))
+    for batch in _open_arrow(body, header, {h: _arrow_csv_type(h) for h in header}, header):
+        out.add(batch)
+        del batch
+    release()
+    n = out.rows
     if n > opts.max_samples:
         raise PassTooLarge(n, opts.max_samples)
-    if n == 0 or any(table.column(h).null_count for h in header):
+    if n == 0 or out.failed:
         raise FastPathError()
-    # each Arrow column is dropped once converted (no combined copies)
-    columns = {h: table.column(h) for h in header}
-    del table
+    cols, mode = out.columns()
+    del out
     try:
-        cols: dict[str, NDArray[np.float64]] = {}
-        stacks: dict[tuple[str, ...], NDArray[np.float64]] = {}
-        for h in header:
-            if h not in ("time", "mode"):
-                dest = stack_for(h, n, stacks)
-                cols[h] = _fill(np.empty(n) if dest is None else dest, columns.pop(h))
-                release()
-        cols["time"] = parse_time_chunks(columns.pop("time"))
-        release()
-        mode = Mode.from_arrow(columns.pop("mode"))
         return build(cols, mode, opts, n)
     except CellError:
         raise FastPathError() from None
-
-
-def _fill(dest: NDArray[np.float64], col: pa.ChunkedArray) -> NDArray[np.float64]:
-    """Copy a float64 column chunk by chunk into ``dest`` (and return it)."""
-    lo = 0
-    for chunk in col.chunks:
-        dest[lo : lo + len(chunk)] = chunk.to_numpy(zero_copy_only=False)
-        lo += len(chunk)
-    return dest
 
 
 def _decode_csv(body: bytes, header: list[str]) -> str:
