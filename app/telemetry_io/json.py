@@ -149,7 +149,7 @@ def _fast_member(
     if not is_known_column(key) or any(c.name == key for c in seen):
         return None
     first = body[idx + 1 : idx + 64].lstrip(b" \t\r\n")[:1]
-    if first == b'"' and key in ("time", "mode"):
+    if (first == b'"' and key in ("time", "mode")) or (first == b"]" and key == "mode"):
         strings = read_strings(body, idx)
         if strings is None:
             return None

@@ -69,7 +69,7 @@ def _numbers_valid(c: NDArray[np.uint8]) -> bool:
     int_start = digit & ((prev == _COMMA) | ((prev == _MINUS) & (prev2 == _COMMA)))
     if (int_start & (c == 48) & ndig).any():  # a leading zero
         return False
-    ids = np.cumsum(c == _COMMA)
+    ids = np.cumsum(c == _COMMA, dtype=np.int32)
     k = int(ids[-1]) + 1
     dots, exps = np.flatnonzero(c == _DOT), np.flatnonzero(is_e)
     if np.bincount(ids[dots], minlength=k).max(initial=0) > 1:
@@ -85,7 +85,7 @@ def _numbers_valid(c: NDArray[np.uint8]) -> bool:
 
 #: Numbers are checked and converted in blocks of about this many bytes (split at commas), so
 #: the check's temporaries stay small whatever the array's size.
-_BLOCK_BYTES = 1 << 20
+_BLOCK_BYTES = 1 << 18
 
 
 def _number_block(u: NDArray[np.uint8]) -> NDArray[np.float64] | None:
@@ -118,7 +118,7 @@ def read_numbers(body: bytes, start: int) -> tuple[NDArray[np.float64], int] | N
     blank = _strip(span[:64]) if span.size <= 64 else None
     if blank is not None and blank.size == 0:
         return np.empty(0, dtype=np.float64), end
-    out = np.empty(int(np.count_nonzero(span == _COMMA)) + 1, dtype=np.float64)
+    out = np.empty(body.count(b",", start + 1, end - 1) + 1, dtype=np.float64)
     lo, filled, stop = start + 1, 0, end - 1
     while lo <= stop:
         cut = body.find(b",", min(lo + _BLOCK_BYTES, stop), stop)

@@ -11,8 +11,8 @@ from typing import Any
 import numpy as np
 import pytest
 
+from app.telemetry_io import PassValidationError, json_arrays, parse_pass
 from app.telemetry_io import json as tio_json
-from app.telemetry_io import json_arrays, parse_pass
 from app.telemetry_io.json_arrays import read_numbers, read_strings
 from tests.helpers.factories import make_telemetry, telemetry_json
 
@@ -109,3 +109,23 @@ def test_a_json_pass_parses_the_same_with_and_without_the_fast_path(monkeypatch)
             a, b = getattr(fast, name), getattr(slow, name)
             assert a.tobytes() == b.tobytes(), name
         assert fast.mode.tolist() == slow.mode.tolist()
+
+
+@pytest.mark.parametrize("mode", ["[]", "[ ]", '["e"]'])
+def test_an_ascii_body_of_fast_arrays_is_never_decoded_to_text(monkeypatch, mode: str) -> None:
+    """Arrays the fast path reads (an empty ``mode`` too) leave the body's bytes undecoded;
+    the answer is the decoder path's."""
+    body = ('{"time":[1.5,2.5],"bx":[0.0,1],"by":[0,0],"bz":[0,0],"mode":' + mode + "}").encode()
+    with pytest.raises(PassValidationError) as slow:
+        monkeypatch.setattr(tio_json, "_fast_member", lambda *a: None)
+        parse_pass(body, "application/json")
+    monkeypatch.undo()
+
+    def no_text(body: bytes) -> str:
+        raise AssertionError("the body was decoded to text")
+
+    monkeypatch.setattr(tio_json, "_decode_text", no_text)
+    with pytest.raises(PassValidationError) as fast:
+        parse_pass(body, "application/json")
+    assert str(fast.value) == str(slow.value)
+    assert fast.value.column == "mode" and fast.value.row == (2 if mode == '["e"]' else 1)
