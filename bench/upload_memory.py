@@ -9,19 +9,29 @@ for a bomb of each format:
 - JSON: five columns of 2,000,000 three-character numbers ``0.0`` (the most Python objects
   per byte while a column is decoded);
 - NPZ: a zip bomb, four members of 64 Mi float64 zeros (2 GiB) deflated to about 2 MB;
-- Parquet: 50,000,000 declared rows of constant columns (a few MB of pages, 2 GB decoded).
+- Parquet: 50,000,000 declared rows of constant columns (a few MB of pages, 2 GB decoded);
+- and the same two bombs under the limits (``npz-bomb-8m``, ``parquet-bomb-8m``: 8,000,000
+  rows, about 300 MB decoded), which are decoded in full and then refused (422: the times are
+  not increasing).
 
 Each parse runs ``app.telemetry_io.parse_pass`` with the default limits (10,000,000 rows,
 512 MiB decoded) in a fresh Python process: the peak resident set is reset once the body is
 read (``/proc/self/clear_refs``), and the figure is the peak during the parse minus the
 resident set before it (numpy, Arrow and Python allocations alike). Repeated ``--repeat``
-times (default 3); min/median/max are printed.
+times (default 3); min/median/max are printed, as MB, as multiples of the body, and as
+multiples of the bound's base, with the bound and PASS/FAIL for the largest run.
 
-By default the process first parses a small pass (2,000 rows) of the same format, as a server
-has done before its next upload (``warm_up`` at start, and every upload before): the figure is
-then the memory of this upload, without the one-time cost of the first parse of a format in a
-process (library code paged in, the Parquet reader's buffers: about 0.2-0.3x of a CSV day,
-0.7-1.6x of a Parquet day). ``--cold`` measures the first parse of a fresh process instead.
+The bound (``BOUND``, docs/telemetry.md "Memory per upload"): the peak on top of the body is at
+most 3x the body; for NPZ and Parquet (compressed formats) 3x the larger of the body and the
+declared decoded size, which the reader reports before decompressing anything and which the
+decode limit (512 MiB by default) caps, so at most 3x that limit whatever the body.
+
+By default the process first runs ``app.telemetry_io.warm_up()``, as the server does at start
+(``magbias serve``, each process of ``--workers N``): a small pass of every format, which pays
+the one-time costs of a first parse in a process (library code paged in, Arrow's pools, the
+Parquet reader's and zlib's buffers: up to about 35 MB, most for Parquet). The figure is then
+this upload's own memory. ``--cold`` skips it and measures the first parse of a fresh process,
+which a server never runs an upload as; it is printed against the same bound for reference.
 
     python bench/upload_memory.py [--repeat 3] [--only csv-day,npz-bomb,...] [--cold]
 """
@@ -53,7 +63,15 @@ DAY_ROWS = 864_000
 _CHILD = r"""
 import json, sys, time
 sys.path.insert(0, sys.argv[3])
-from app.telemetry_io import parse_pass, PassTooLarge, PassValidationError
+from app.telemetry_io import parse_pass, warm_up, PassTooLarge, PassValidationError
+from app.telemetry_io import checks
+
+declared = []  # the declared decoded size a compressed body reports before it is decoded
+_decoded = checks.Options.decoded
+def _record(self, nbytes):
+    declared.append(nbytes)
+    _decoded(self, nbytes)
+checks.Options.decoded = _record
 
 def rss_kib(field):
     with open("/proc/self/status") as f:
@@ -62,9 +80,9 @@ def rss_kib(field):
                 return int(line.split()[1])
     raise RuntimeError(field)
 
-if sys.argv[4]:
-    with open(sys.argv[4], "rb") as f:
-        parse_pass(f.read(), sys.argv[2])  # the small pass of the same format first
+if sys.argv[4] == "warm":
+    warm_up()  # what the server runs at start: a small pass of every format
+    declared.clear()
 with open(sys.argv[1], "rb") as f:
     body = f.read()
 with open("/proc/self/clear_refs", "w") as f:
@@ -80,7 +98,8 @@ except PassValidationError as e:
     outcome = f"422 {e}"
 seconds = time.perf_counter() - t0
 peak = rss_kib("VmHWM:")
-print(json.dumps({"peak_bytes": (peak - before) * 1024, "seconds": seconds, "outcome": outcome}))
+print(json.dumps({"peak_bytes": (peak - before) * 1024, "seconds": seconds, "outcome": outcome,
+                  "decoded_bytes": max(declared, default=0)}))
 """
 
 
@@ -164,8 +183,9 @@ def json_bomb() -> bytes:
     return ("{" + ",".join(parts) + ',"mode":[]}').encode()
 
 
-def npz_bomb() -> bytes:
-    n = 64 << 20  # float64 zeros: 512 MiB a member
+def npz_bomb(n: int = 64 << 20) -> bytes:
+    """Deflated float64 zeros, ``n`` a member (64 Mi: 512 MiB), and a ``mode`` of one label
+    (of ``n`` labels when ``n`` is under the row limit, so that the pass is decoded)."""
     buf = io.BytesIO()
     chunk = bytes(16 << 20)
     with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=9) as zf:
@@ -173,15 +193,16 @@ def npz_bomb() -> bytes:
             with zf.open(f"{name}.npy", "w", force_zip64=True) as fp:
                 header = {"descr": "<f8", "fortran_order": False, "shape": (n,)}
                 np.lib.format.write_array_header_1_0(fp, header)  # type: ignore[arg-type]
-                for _ in range(n * 8 // len(chunk)):
-                    fp.write(chunk)
+                for lo in range(0, n * 8, len(chunk)):
+                    fp.write(chunk[: n * 8 - lo])
         with zf.open("mode.npy", "w") as fp:
-            np.lib.format.write_array(fp, np.array(["e"]))  # type: ignore[arg-type]
+            mode = np.full(n if n <= 10_000_000 else 1, "e")
+            np.lib.format.write_array(fp, mode)  # type: ignore[arg-type]
     return buf.getvalue()
 
 
-def parquet_bomb() -> bytes:
-    rows, groups = 1_000_000, 50
+def parquet_bomb(groups: int = 50) -> bytes:
+    rows = 1_000_000
     table = pa.table(
         {
             "time": pa.array(np.zeros(rows)),
@@ -208,21 +229,30 @@ CASES: dict[str, tuple[Callable[[], bytes], str]] = {
     "json-bomb": (json_bomb, "application/json"),
     "npz-bomb": (npz_bomb, "application/x-npz"),
     "parquet-bomb": (parquet_bomb, "application/vnd.apache.parquet"),
+    # under the limits (8,000,000 rows, about 300 MB decoded): decoded in full, then 422
+    # (the times are not increasing); the bound is then the decoded size's
+    "npz-bomb-8m": (lambda: npz_bomb(8_000_000), "application/x-npz"),
+    "parquet-bomb-8m": (lambda: parquet_bomb(8), "application/vnd.apache.parquet"),
 }
 
 
-#: the small pass parsed first (not with ``--cold``), per content type
-WARM_UP: dict[str, Callable[[], bytes]] = {
-    "text/csv": lambda: csv_day(2_000),
-    "application/json": lambda: json_day(2_000),
-    "application/x-npz": lambda: npz_day(n=2_000),
-    "application/vnd.apache.parquet": lambda: parquet_day(2_000),
-}
+#: The stated bound: peak memory of a parse on top of the body, at most this multiple of the
+#: body, and for a compressed format (NPZ, Parquet) of the larger of the body and the declared
+#: decoded size (which the decode limit caps before anything is decompressed).
+BOUND = 3.0
+COMPRESSED = ("application/x-npz", "application/vnd.apache.parquet")
 
 
-def measure(path: str, content_type: str, warm_path: str = "") -> dict[str, object]:
+def bound_bytes(content_type: str, body_bytes: int, decoded_bytes: int) -> float:
+    """The bound (module docstring) of one parse."""
+    if content_type in COMPRESSED:
+        return BOUND * max(body_bytes, decoded_bytes)
+    return BOUND * body_bytes
+
+
+def measure(path: str, content_type: str, cold: bool = False) -> dict[str, object]:
     out = subprocess.run(
-        [sys.executable, "-c", _CHILD, path, content_type, str(ROOT), warm_path],
+        [sys.executable, "-c", _CHILD, path, content_type, str(ROOT), "" if cold else "warm"],
         check=True,
         capture_output=True,
         text=True,
@@ -240,9 +270,10 @@ def main() -> None:
     args = ap.parse_args()
     names = [n for n in args.only.split(",") if n] or list(CASES)
     print(
-        f"{'case':<20} {'body MB':>9} {'peak MB min/med/max':>24} "
-        f"{'x body min/med/max':>22}  outcome"
+        f"{'case':<20} {'body MB':>9} {'decoded MB':>10} {'peak MB min/med/max':>20} "
+        f"{'x body min/med/max':>19} {'x base':>6} {'bound MB':>9} {'check':>5}  outcome"
     )
+    failed = []
     with tempfile.TemporaryDirectory() as tmp:
         for name in names:
             make, ctype = CASES[name]
@@ -251,22 +282,30 @@ def main() -> None:
             Path(path).write_bytes(body)
             size = len(body)
             del body
-            warm = ""
-            if not args.cold:
-                warm = str(Path(tmp) / f"{name}.warm")
-                Path(warm).write_bytes(WARM_UP[ctype]())
-            runs = [measure(path, ctype, warm) for _ in range(args.repeat)]
+            runs = [measure(path, ctype, args.cold) for _ in range(args.repeat)]
             peaks = sorted(float(r["peak_bytes"]) for r in runs)  # type: ignore[arg-type]
+            decoded = max(int(r["decoded_bytes"]) for r in runs)  # type: ignore[call-overload]
+            bound = bound_bytes(ctype, size, decoded)
+            ok = peaks[-1] <= bound
+            failed += [] if ok else [name]
             mb = [p / 1e6 for p in (peaks[0], statistics.median(peaks), peaks[-1])]
             ratio = [p / size for p in (peaks[0], statistics.median(peaks), peaks[-1])]
             outcome = str(runs[0]["outcome"])
-            outcome = outcome if len(outcome) < 90 else outcome[:87] + "..."
+            outcome = outcome if len(outcome) < 70 else outcome[:67] + "..."
             print(
-                f"{name:<20} {size / 1e6:>9.2f} "
-                f"{'/'.join(f'{v:.0f}' for v in mb):>24} "
-                f"{'/'.join(f'{v:.2f}' for v in ratio):>22}  {outcome}",
+                f"{name:<20} {size / 1e6:>9.2f} {decoded / 1e6:>10.2f} "
+                f"{'/'.join(f'{v:.0f}' for v in mb):>20} "
+                f"{'/'.join(f'{v:.2f}' for v in ratio):>19} {peaks[-1] * BOUND / bound:>6.2f} "
+                f"{bound / 1e6:>9.0f} "
+                f"{'PASS' if ok else 'FAIL':>5}  {outcome}",
                 flush=True,
             )
+    print(
+        f"bound: the largest peak <= {BOUND:g}x the body (NPZ, Parquet: {BOUND:g}x the larger of "
+        "the body and the declared decoded size); "
+        + ("all PASS" if not failed else f"FAIL: {', '.join(failed)}")
+        + (" (--cold: the first parse of a fresh process, without warm_up)" if args.cold else "")
+    )
 
 
 if __name__ == "__main__":

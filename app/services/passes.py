@@ -188,11 +188,13 @@ def check_mode_labels(tm: Telemetry) -> None:
 
 
 def warm_up(rows: int = 20_000) -> None:
-    """Run the parse/encode/hash path once on a small synthetic pass, so that the first real
-    upload does not pay for lazy initialisation (imports, Arrow thread and memory pools)."""
+    """Run the parse/encode/hash path once on a small synthetic pass, and parse a small pass
+    of every other format, so that the first real upload does not pay for lazy initialisation
+    (imports, Arrow thread and memory pools, the Parquet reader's buffers)."""
     lines = [f"{0.1 * i:.1f},{i % 97}.5,-{i % 89}.25,{i % 83}.125,earth,0" for i in range(rows)]
     body = ("time,bx,by,bz,mode,mtq\n" + "\n".join(lines) + "\n").encode()
     prepare_pass(body, "text/csv", sensor_range_nT=1e5, quaternion_tolerance=1e-3, max_samples=rows)
+    tio.warm_up()
 
 
 def _by_hash(session: Session, spacecraft_id: int, digest: str) -> Pass | None:

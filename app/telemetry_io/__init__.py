@@ -76,6 +76,7 @@ __all__ = [
     "iter_samples_json",
     "memory_bound",
     "parse_pass",
+    "warm_up",
     "write_pass_csv",
 ]
 
@@ -150,3 +151,11 @@ def parse_pass(
     )
     configure_allocation()
     return _READERS[kind](body, opts)
+
+
+def warm_up(rows: int = 2_000) -> None:
+    """Parse a small valid pass of every format once (:mod:`.warm`), so that the one-time
+    costs of a first parse in the process are paid now and not by the next upload."""
+    from .warm import warm_up as run
+
+    run(parse_pass, rows)

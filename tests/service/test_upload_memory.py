@@ -28,6 +28,7 @@ from tests.helpers.factories import T0_UNIX, pass_csv, spacecraft_payload
 
 CSV = "text/csv"
 NPZ = "application/x-npz"
+PARQUET = "application/vnd.apache.parquet"
 
 
 def test_reservations_share_the_budget_and_are_released() -> None:
@@ -221,3 +222,21 @@ def test_an_upload_larger_than_the_whole_budget_is_413(db_url: str, keys) -> Non
 def test_parse_limits_are_unchanged_by_a_reserve_hook() -> None:
     with pytest.raises(PassTooLarge):
         parse_pass(_zeros_npz(100), NPZ, max_decoded_bytes=100, reserve=lambda n: None)
+
+
+def test_warm_up_parses_a_small_pass_of_every_format(monkeypatch: pytest.MonkeyPatch) -> None:
+    from app.services import passes
+    from app.telemetry_io import warm
+
+    bodies = list(warm.warm_up_bodies(300))
+    kinds = [ctype for _, ctype in bodies]
+    assert sorted(set(kinds)) == sorted([CSV, "application/json", NPZ, PARQUET])
+    assert len(bodies) == 7  # CSV; JSON ISO and Unix; NPZ stored and deflated; Parquet x2
+    parsed = [parse_pass(body, ctype) for body, ctype in bodies]
+    for tm, ctype in zip(parsed, kinds, strict=True):
+        assert len(tm) == 300 and tm.mode.tolist()[:2] == ["earth", "earth"], ctype
+        assert tm.equals(parsed[0]), ctype  # the same pass in every format
+    runs: list[int] = []
+    monkeypatch.setattr(warm, "warm_up", lambda parse, rows: runs.append(rows))
+    passes.warm_up(rows=100)  # the server's start-up warm-up runs every format
+    assert len(runs) == 1
