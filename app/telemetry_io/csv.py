@@ -12,8 +12,10 @@ cast) and all value checks.
 
 from __future__ import annotations
 
+import bisect
 import csv
 import io
+import re
 from array import array
 from collections.abc import Callable, Iterator
 from typing import Any
@@ -43,6 +45,8 @@ from .times import parse_time_strings
 _CSV_BLOCK_ROWS = 65_536
 _CSV_BLOCK_BYTES = 1 << 20
 _BOM = b"\xef\xbb\xbf"
+#: A line and its terminator (``\r\n``, ``\r`` or ``\n``), or a last line without one.
+_LINE = re.compile(r"[^\r\n]*(?:\r\n?|\n)|[^\r\n]+")
 #: A space or tab next to a field boundary: a cell that may be a padded number.
 _PADDING = tuple(w + s for w in (b" ", b"\t") for s in (b",", b"\n", b"\r")) + tuple(
     s + w for w in (b" ", b"\t") for s in (b",", b"\n", b"\r")
@@ -268,6 +272,29 @@ def _decode_csv(body: bytes, header: list[str]) -> str:
         raise PassValidationError("invalid UTF-8", row=row, line=line, column=col) from None
 
 
+class _Lines:
+    """The physical line of every row, stored as the rows where the line stops being the
+    previous row's plus one (after blank lines, multi-line records), not one number a row."""
+
+    def __init__(self) -> None:
+        self.rows = array("q")  # a row where the offset changes, and the line there
+        self.starts = array("q")
+        self.count = 0
+
+    def __len__(self) -> int:
+        return self.count
+
+    def append(self, line: int) -> None:
+        if not self.rows or self[self.count - 1] + 1 != line:
+            self.rows.append(self.count)
+            self.starts.append(line)
+        self.count += 1
+
+    def __getitem__(self, i: int) -> int:
+        j = bisect.bisect_right(self.rows, i) - 1
+        return self.starts[j] + (i - self.rows[j])
+
+
 class _SlowPass:
     """The precise pass: Python ``csv`` records with physical lines, converted per block of
     ``_CSV_BLOCK_ROWS`` rows (the first cell problem of a block is reported at once)."""
@@ -275,7 +302,7 @@ class _SlowPass:
     def __init__(self, header: list[str], opts: Options) -> None:
         self.header = header
         self.opts = opts
-        self.lines = array("q")  # the physical line of every row
+        self.lines = _Lines()  # the physical line of every row
         self.buf: list[list[str]] = [[] for _ in header]
         self.parts: dict[str, list[NDArray[np.float64]]] = {h: [] for h in header if h != "mode"}
         self.mode_parts: list[pa.Array] = []
@@ -308,6 +335,7 @@ class _SlowPass:
             ) from None
         for col in self.buf:
             col.clear()
+        release()
 
     def add(self, rec: list[str], start: int) -> None:
         """One non-blank record starting on physical line ``start``."""
@@ -332,7 +360,18 @@ class _SlowPass:
         self.flush()
         n = len(self.lines)
         check_count(n, self.opts)
-        cols = {name: np.concatenate(p) for name, p in self.parts.items()}
+        # each column's blocks are joined (a group's straight into its (n, k) array) and freed
+        cols: dict[str, NDArray[np.float64]] = {}
+        stacks: dict[tuple[str, ...], NDArray[np.float64]] = {}
+        for name in list(self.parts):
+            parts = self.parts.pop(name)
+            dest = stack_for(name, n, stacks) if name != "time" else None
+            cols[name] = dest = np.empty(n) if dest is None else dest
+            lo = 0
+            for part in parts:
+                dest[lo : lo + len(part)] = part
+                lo += len(part)
+            del parts
         mode = Mode.from_arrow(pa.chunked_array(self.mode_parts, pa.string()))
         try:
             return build(cols, mode, self.opts, n)
@@ -345,7 +384,10 @@ class _SlowPass:
 def _parse_csv_slow(body: bytes, header: list[str], opts: Options) -> Telemetry:
     """The precise pass (:class:`_SlowPass`) over the whole body."""
     text = _decode_csv(body, header)
-    reader = csv.reader(io.StringIO(text, newline=""), strict=True)
+    # the lines as Python's csv with newline="" splits them, read from the text (an
+    # io.StringIO would hold a copy of four bytes a character)
+    lines = (m.group() for m in _LINE.finditer(text))
+    reader = csv.reader(lines, strict=True)
     slow = _SlowPass(header, opts)
     try:
         next(reader, None)
@@ -359,4 +401,5 @@ def _parse_csv_slow(body: bytes, header: list[str], opts: Options) -> Telemetry:
         raise PassValidationError(
             f"malformed CSV: {e}", row=len(slow.lines) + 1, line=reader.line_num
         ) from None
+    del text, lines, reader
     return slow.finish()

@@ -227,3 +227,24 @@ def test_arrow_memory_held_is_a_few_batches(monkeypatch: pytest.MonkeyPatch) -> 
     assert len(held) > 50
     # a table of the whole body (float64 columns, time strings) would be about 2x the body
     assert max(held) - before < len(body) / 4, (max(held) - before, len(body))
+
+
+def test_slow_pass_line_map_equals_one_number_a_row() -> None:
+    rng = np.random.default_rng(4)
+    lines = np.cumsum(1 + (rng.random(5000) < 0.05) * rng.integers(1, 4, 5000)) + 1
+    m = tio_csv._Lines()
+    for line in lines.tolist():
+        m.append(line)
+    assert len(m) == 5000 and len(m.rows) < 400  # stored where the offset changes
+    assert [m[i] for i in range(5000)] == lines.tolist()
+
+
+def test_slow_pass_names_lines_after_blank_lines_and_multiline_records() -> None:
+    rows = _rows(300)
+    rows[100] = rows[100].replace(",earth,", ',"ear\nth",')  # a record over two lines
+    body = ("time,bx,by,bz,mode,mtq\n" + "\n\n".join(rows) + "\n").encode()
+    body = body.replace(b"\n" + rows[250].encode(), b"\n" + rows[250][:-1].encode() + b"x")
+    with pytest.raises(PassValidationError) as info:
+        parse_pass(body, CSV)
+    # row 251 starts on line 2 + 2 * 250 + 1 (blank lines between rows, one record of two)
+    assert (info.value.row, info.value.line, info.value.column) == (251, 503, "mtq")
