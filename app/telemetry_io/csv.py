@@ -165,14 +165,16 @@ class _FastColumns:
     """The final arrays of the fast path, allocated once for :func:`_row_capacity` rows (pages
     never written are never resident) and filled one Arrow batch at a time, so that the body's
     Arrow form is held for one batch only. ``failed``: a batch the fast path cannot convert
-    (a null, a cell error); the later batches are only counted (the row limit comes first)."""
+    (a null, a cell error, an ``mtq`` other than 0 or 1); the later batches are only counted
+    (the row limit comes first). ``mtq`` is kept as booleans (a byte a row, not eight)."""
 
     def __init__(self, header: list[str], capacity: int) -> None:
         self.capacity = capacity
         self.stacks: dict[tuple[str, ...], NDArray[np.float64]] = {}
         self.numbers: dict[str, NDArray[np.float64]] = {}
+        self.mtq = np.empty(capacity if "mtq" in header else 0, dtype=bool)
         for h in header:
-            if h not in ("time", "mode"):
+            if h not in ("time", "mode", "mtq"):
                 dest = stack_for(h, capacity, self.stacks)
                 self.numbers[h] = np.empty(capacity) if dest is None else dest
         self.time = np.empty(capacity)
@@ -194,6 +196,12 @@ class _FastColumns:
             return
         for h, dest in self.numbers.items():
             dest[lo:hi] = batch.column(h).to_numpy(zero_copy_only=False)
+        if self.mtq.size:
+            flags = batch.column("mtq").to_numpy(zero_copy_only=False)
+            if not ((flags == 0) | (flags == 1)).all():  # NaN too: the slow pass names it
+                self.failed = True
+                return
+            self.mtq[lo:hi] = flags != 0
         try:
             self.time[lo:hi], self.fmt = parse_time_strings(batch.column("time"), self.fmt)
         except CellError:
@@ -229,6 +237,8 @@ class _FastColumns:
                 self.stacks[group] = stack = cut(self.stacks[group])
                 cols[h] = stack[:, group.index(h)]
         cols["time"] = cut(self.time)
+        if self.mtq.size:
+            cols["mtq"] = cut(self.mtq)  # booleans: every rule on mtq holds for them
         self.numbers, self.stacks = {}, {}
         self.time = np.empty(0)
         mode = Mode(list(self.labels), cut(self.codes))

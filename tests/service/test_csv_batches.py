@@ -248,3 +248,26 @@ def test_slow_pass_names_lines_after_blank_lines_and_multiline_records() -> None
         parse_pass(body, CSV)
     # row 251 starts on line 2 + 2 * 250 + 1 (blank lines between rows, one record of two)
     assert (info.value.row, info.value.line, info.value.column) == (251, 503, "mtq")
+
+
+def test_mtq_is_read_as_flags_in_the_fast_path(
+    small_batches: list[int], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    rows = _rows(2000)
+    spellings = ["1.0", "-0", "0e5", "1e0", "+1", "0.000"]
+    for k, text in enumerate(spellings):
+        _bad(rows, 300 * k + 7, 5, text)
+    with monkeypatch.context() as m:
+        _no_slow_path(m)
+        tm = parse_pass(_body(rows), CSV)
+    assert tm.mtq is not None and tm.mtq.dtype == bool
+    expected = np.zeros(2000, dtype=bool)
+    expected[[300 * k + 7 for k, t in enumerate(spellings) if float(t) == 1.0]] = True
+    assert np.array_equal(tm.mtq, expected)
+    for text, message in [("0.5", "mtq must be 0 or 1, got 0.5"), ("nan", "NaN is not allowed")]:
+        bad = list(rows)
+        _bad(bad, 1500, 5, text)
+        with pytest.raises(PassValidationError) as info:
+            parse_pass(_body(bad), CSV)
+        assert (info.value.row, info.value.column) == (1501, "mtq")
+        assert message in str(info.value)
