@@ -27,7 +27,7 @@ from .checks import Mode, Options, check_columns, check_count, check_lengths, is
 from .columns import ColumnSource, convert_columns
 from .errors import CellError, PassTooLarge, PassValidationError, show
 from .json_arrays import read_numbers, read_strings
-from .times import parse_time_strings
+from .times import parse_time_chunks, parse_time_strings
 
 _WS = re.compile(r"[ \t\n\r]*")
 _DECODER = json.JSONDecoder()
@@ -158,7 +158,7 @@ def _fast_member(
             if key == "mode":
                 col.values = Mode.from_arrow(strings[0])
             else:
-                col.values = parse_time_strings(strings[0])[0] if len(strings[0]) else None
+                col.values = parse_time_chunks(strings[0]) if len(strings[0]) else None
         except CellError as e:
             col.error = e
         return (col, strings[1]) if col.values is not None or col.error is not None else None

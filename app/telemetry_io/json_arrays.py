@@ -3,10 +3,12 @@
 A fast path of :mod:`.json` that builds no Python object per value: the array's bytes are
 checked against the JSON grammar with vectorised numpy (numbers: ``-?(0|[1-9][0-9]*)(\\.[0-9]+)?
 ([eE][+-]?[0-9]+)?``; strings: ``"..."`` without escapes or control characters, valid UTF-8),
-whitespace allowed only around the commas and brackets, then converted at once (numbers with
-``numpy.fromstring``, correctly rounded; strings as one Arrow string array). Anything else
-(escapes, ``true``/``null``, nesting, numbers beyond float64, a malformed array) returns
-``None`` and the standard decoder reads the array, so every error message is the decoder's.
+whitespace allowed only around the commas and brackets, then converted (numbers with
+``numpy.fromstring``, correctly rounded; strings as Arrow strings), in blocks of about
+``_BLOCK_BYTES`` so that the temporaries of the checks stay small whatever the array's size.
+Anything else (escapes, ``true``/``null``, nesting, numbers beyond float64, a malformed array)
+returns ``None`` and the standard decoder reads the array, so every error message is the
+decoder's.
 """
 
 from __future__ import annotations
@@ -133,20 +135,57 @@ def read_numbers(body: bytes, start: int) -> tuple[NDArray[np.float64], int] | N
     return (out, end) if filled == out.size else None
 
 
-def read_strings(body: bytes, start: int) -> tuple[pa.StringArray, int] | None:
-    """The array of strings at ``body[start] == '['`` as an Arrow string array and the offset
-    past it, or None (module docstring)."""
+def read_strings(body: bytes, start: int) -> tuple[pa.ChunkedArray, int] | None:
+    """The array of strings at ``body[start] == '['`` as Arrow strings (one chunk per block of
+    about ``_BLOCK_BYTES``, cut after a closing quote) and the offset past it, or None (module
+    docstring)."""
     found = _span(body, start)
     if found is None:
         return None
     span, end = found
-    if span.size and (span == ord("\\")).any():
+    lo, stop = start + 1, end - 1
+    if body.find(b"\\", lo, stop) >= 0:
         return None
-    quotes = np.flatnonzero(span == _QUOTE)
-    if quotes.size == 0:
+    if body.find(b'"', lo, stop) < 0:
         blank = _strip(span)
-        return (pa.array([], pa.string()), end) if blank is not None and blank.size == 0 else None
-    if quotes.size % 2:
+        if blank is not None and blank.size == 0:
+            return pa.chunked_array([pa.array([], pa.string())]), end
+        return None
+    chunks: list[pa.StringArray] = []
+    while lo < stop:
+        hi = _after_closing_quote(body, lo, stop)
+        if hi is None:
+            return None
+        block = np.frombuffer(body, dtype=np.uint8, count=hi - lo, offset=lo)
+        strings = _string_block(block, first=not chunks)
+        if strings is None:
+            return None
+        chunks.append(strings)
+        lo = hi
+    return pa.chunked_array(chunks, pa.string()), end
+
+
+def _after_closing_quote(body: bytes, lo: int, stop: int) -> int | None:
+    """The end of a block starting at ``lo``: just past the first closing quote at least
+    ``_BLOCK_BYTES`` on (quotes alternate: no string holds one without an escape), or ``stop``
+    (the array's ``]``) when there is none; None for an unclosed string."""
+    q = body.find(b'"', min(lo + _BLOCK_BYTES, stop), stop)
+    if q < 0:
+        return stop
+    if body.count(b'"', lo, q + 1) % 2:  # an opening quote: the block ends at its closing one
+        q = body.find(b'"', q + 1, stop)
+        if q < 0:
+            return None
+    nxt = body.find(b'"', q + 1, stop)
+    return q + 1 if nxt >= 0 else stop
+
+
+def _string_block(span: NDArray[np.uint8], first: bool) -> pa.StringArray | None:
+    """The strings of one block: ``"..."`` values separated by commas (the blocks after the
+    first start with the comma before their first string; the last block may end with blanks),
+    or None."""
+    quotes = np.flatnonzero(span == _QUOTE)
+    if quotes.size == 0 or quotes.size % 2:
         return None
     opens, closes = quotes[0::2], quotes[1::2]
     inside = np.zeros(span.size + 1, dtype=np.int8)
@@ -158,13 +197,14 @@ def read_strings(body: bytes, start: int) -> tuple[pa.StringArray, int] | None:
     separators = _strip(span[outside])
     if separators is None or not bool(np.all(separators == _COMMA)):
         return None
-    if separators.size != opens.size - 1:
+    if separators.size != opens.size - (1 if first else 0):
         return None
     if (span[in_str] < 0x20).any():  # control characters must be escaped in JSON
         return None
-    # the first and last non-blank bytes are quotes: nothing before or after the strings
+    # the first and last non-blank bytes: a quote (or, after the first block, the comma
+    # before it) and a quote: nothing before or after the strings
     rest = _strip(span)
-    if rest is None or rest[0] != _QUOTE or rest[-1] != _QUOTE:
+    if rest is None or rest[0] != (_QUOTE if first else _COMMA) or rest[-1] != _QUOTE:
         return None
     lengths = (closes - opens - 1).astype(np.int64)
     offsets = np.concatenate(([0], np.cumsum(lengths))).astype(np.int32)
@@ -176,4 +216,4 @@ def read_strings(body: bytes, start: int) -> tuple[pa.StringArray, int] | None:
         arr.validate(full=True)
     except pa.ArrowInvalid:
         return None  # not UTF-8: the decoder's message
-    return arr, end
+    return arr

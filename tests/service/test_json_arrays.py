@@ -80,8 +80,10 @@ STRING_CASES = [
 ]  # fmt: skip
 
 
+@pytest.mark.parametrize("block_bytes", [1, 3, 1 << 18])
 @pytest.mark.parametrize("text", STRING_CASES)
-def test_strings_agree_with_the_decoder(text: str) -> None:
+def test_strings_agree_with_the_decoder(monkeypatch, text: str, block_bytes: int) -> None:
+    monkeypatch.setattr(json_arrays, "_BLOCK_BYTES", block_bytes)  # blocks cut after a quote
     body = ('{"mode":' + text + "}").encode()
     got = read_strings(body, 8)
     want = _decoded(text)
@@ -91,6 +93,32 @@ def test_strings_agree_with_the_decoder(text: str) -> None:
     arr, end = got
     assert body[end:] == b"}"
     assert arr.to_pylist() == want
+
+
+@pytest.mark.parametrize("block_bytes", [1, 5, 64, 1 << 18])
+def test_random_strings_in_blocks_agree_with_the_decoder(monkeypatch, block_bytes: int) -> None:
+    """Strings that start or end with a comma or a blank, empty ones, non-ASCII ones, with
+    blanks around the separators: cut into blocks anywhere, read as the decoder reads them."""
+    monkeypatch.setattr(json_arrays, "_BLOCK_BYTES", block_bytes)
+    rng = np.random.default_rng(9)
+    pieces = [",", ", ", "a", "b,", "Ωm", "2026-03-20T00:00:00Z", "", "[", "{x}", "é,é"]
+    values = ["".join(rng.choice(pieces, rng.integers(0, 4))) for _ in range(3000)]
+    seps = [rng.choice([",", ", ", " ,", "\n,\t"]) for _ in values[1:]]
+    rest = zip(seps, values[1:], strict=True)
+    text = '["' + values[0] + '"' + "".join(s + '"' + v + '"' for s, v in rest)
+    body = (text + " ]").encode()
+    got = read_strings(body, 0)
+    want = json.loads(body)
+    if any(" " in v for v in values):
+        assert got is None or got[0].to_pylist() == want  # blanks inside: the decoder's
+        values = [v.replace(" ", "") for v in values]
+        body = body.replace(b" ", b"")
+        got = read_strings(body, 0)
+        want = json.loads(body)
+    assert got is not None and got[0].to_pylist() == want and got[1] == len(body)
+    assert got[0].num_chunks > (1 if block_bytes < 1000 else 0)
+    for bad in (b'["a",,"b"]', b'["a" "b"]', b'["a",]', b'[,"a"]', b'["a","b]'):
+        assert read_strings(bad, 0) is None
 
 
 def test_invalid_utf8_strings_are_left_to_the_decoder() -> None:
