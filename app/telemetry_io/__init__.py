@@ -30,26 +30,27 @@ Modules: :mod:`.csv`, :mod:`.json`, :mod:`.npz`, :mod:`.parquet` (one reader per
 :mod:`.columns` (the column converter the JSON, NPZ and Parquet readers share),
 :mod:`.checks` (structure and value rules), :mod:`.times` and :mod:`.cells` (cell parsing),
 :mod:`.export` (the writers), :mod:`.errors`, :mod:`.allocation` (the allocator settings that
-keep freed column buffers from staying resident).
+keep freed column buffers from staying resident), :mod:`.warm` (the small passes of
+:func:`warm_up`).
 
-Memory per upload (``bench/upload_memory.py``): nothing is decompressed or built before the
-declared sizes pass the limits. ``max_samples`` bounds the rows, checked from the JSON array's
-commas, the ``.npy`` headers and the Parquet footer (CSV: while reading); ``max_decoded_bytes``
-(the upload byte limit) bounds what NPZ members and Parquet columns decode to (zip central
-directory; ``.npy`` shape and dtype against the member's size; Parquet page sizes with 8 bytes
-a row for numeric columns; string dictionaries before they are expanded), so a compressed body
-is held to the bounds of an uncompressed one. Peak memory during a parse, on top of the body
-(measured in a process that has parsed a small pass of the format before, largest of three
-runs): CSV 2.1x the body for a 10 Hz day and 4.6x at worst (the densest rows,
-``i,0,0,0,e,0``); JSON 2.5x for a 10 Hz day and 3.3x for arrays of ``0.0`` (flat arrays of
-numbers and unescaped strings are read from the bytes by :mod:`.json_arrays`, an ASCII body
-without a decoded copy; other arrays with the standard decoder, one column's Python objects
-at a time, 5.3x); NPZ 1.1x (members stored uncompressed are read in place) and 1.5x the
-decoded size of a deflated one; Parquet 2.5x (columns read one at a time); an NPZ or Parquet
-bomb is refused from its declared sizes with no measurable allocation. :func:`memory_bound`
-gives the bound an upload reserves from the upload memory budget (``MEMORY_PER_BODY_BYTE``,
-and for NPZ and Parquet ``MEMORY_PER_DECODED_BYTE`` of the declared decoded size, reported
-through ``parse_pass(reserve=...)`` before anything is decompressed).
+Memory per upload (``bench/upload_memory.py``, docs/telemetry.md "Memory per upload"): nothing
+is decompressed or built before the declared sizes pass the limits. ``max_samples`` bounds the
+rows, checked from the JSON array's commas, the ``.npy`` headers and the Parquet footer (CSV:
+while reading); ``max_decoded_bytes`` (the upload byte limit) bounds what NPZ members and
+Parquet columns decode to (zip central directory; ``.npy`` shape and dtype against the member's
+size; Parquet page sizes with 8 bytes a row for numeric columns; string dictionaries before
+they are expanded), so a compressed body is held to the bounds of an uncompressed one. The
+stated bound: the peak memory of a parse, on top of the body, is at most 3x the body, and for
+NPZ and Parquet 3x the larger of the body and the declared decoded size (so at most 3x
+``max_decoded_bytes``), in a process that has run :func:`warm_up` (the server does at start).
+It holds for the lean paths (CSV read in Arrow batches straight into the final arrays; JSON
+arrays of plain numbers and unescaped strings read from the bytes; NPZ members stored
+uncompressed read in place; Parquet columns one at a time); JSON arrays left to the standard
+decoder and CSV bodies the fast path refuses (read again by the precise pass) take more, and
+:func:`memory_bound`, the bound an upload reserves from the upload memory budget
+(``MEMORY_PER_BODY_BYTE``, and for NPZ and Parquet ``MEMORY_PER_DECODED_BYTE`` of the declared
+decoded size, reported through ``parse_pass(reserve=...)`` before anything is decompressed),
+covers those too.
 """
 
 from __future__ import annotations
@@ -89,8 +90,9 @@ _CONTENT_TYPES: dict[str, str] = {
     "application/x-parquet": "parquet",
 }
 #: Worst-case peak memory of a parse per byte of body, the body itself included (measured
-#: with bench/upload_memory.py, module docstring, rounded up; kept from before the readers
-#: were made leaner, so they bound the first parse in a fresh process too). NPZ and Parquet:
+#: with bench/upload_memory.py and the paths it does not take, rounded up with a margin: the
+#: precise CSV pass of an invalid body, 7x; JSON arrays left to the standard decoder, up to
+#: 6.3x; the first parse of a process that has not run :func:`warm_up`). NPZ and Parquet:
 #: until the declared decoded size is known (a body stored uncompressed).
 MEMORY_PER_BODY_BYTE: dict[str, float] = {"csv": 11.0, "json": 7.0, "npz": 5.0, "parquet": 7.0}
 #: NPZ and Parquet: peak memory per byte of the declared decoded size (on top of the body).
