@@ -408,6 +408,6 @@ def first_cell_error(converters: Sequence[Callable[[], None]]) -> None:
         try:
             conv()
         except CellError as e:
-            errors.append((e.index, j, e))
+            errors.append((e.index, j, e.with_traceback(None)))  # frames hold columns
     if errors:
         raise min(errors, key=lambda e: (e[0], e[1]))[2]

@@ -160,7 +160,7 @@ def _fast_member(
             else:
                 col.values = parse_time_chunks(strings[0]) if len(strings[0]) else None
         except CellError as e:
-            col.error = e
+            col.error = e.with_traceback(None)  # its frames would keep the values alive
         return (col, strings[1]) if col.values is not None or col.error is not None else None
     if first == b'"' or key == "mode":
         return None
@@ -265,7 +265,7 @@ def _read_member(key: str, value: Any, seen: list[_Column]) -> _Column:
         try:
             col.values = _convert(key, value)
         except CellError as e:
-            col.error = e
+            col.error = e.with_traceback(None)  # its frames would keep the values alive
     return col
 
 

@@ -271,3 +271,16 @@ def test_csv_spaces_inside_labels_and_times_are_kept() -> None:
     tm = parse_pass(body, CSV)
     assert tm.mode.tolist() == ["safe, hold", "fine pointing"]
     assert tm.time_unix.tolist() == [T0, T0 + 1]
+
+
+def test_json_columns_refused_by_the_decoder_are_not_kept_alive_by_their_errors() -> None:
+    """Each array the standard decoder reads is converted and dropped before the next: a cell
+    error found in it (kept to be reported in row-major order) keeps no reference to it."""
+    n = 200_000
+    zeros = "[true," + ",".join(["0.0"] * (n - 1)) + "]"  # `true`: the standard decoder
+    body = ("{" + ",".join(f'"{k}":{zeros}' for k in ("time", "bx", "by", "bz")) + "}").encode()
+    one_list = n * (8 + 24)  # a list of n float objects
+    peak, raised = peak_bytes(lambda: parse_pass(body, JSON))
+    assert isinstance(raised, PassValidationError) and "'mode'" in str(raised)
+    # the decoded text and about one column's list and array at a time, not four lists
+    assert peak < len(body) + 2 * one_list, (peak, len(body), one_list)
