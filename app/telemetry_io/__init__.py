@@ -90,10 +90,11 @@ _CONTENT_TYPES: dict[str, str] = {
     "application/x-parquet": "parquet",
 }
 #: Worst-case peak memory of a parse per byte of body, the body itself included (measured
-#: with bench/upload_memory.py and the paths it does not take, rounded up with a margin: the
-#: precise CSV pass of an invalid body, 7x; JSON arrays left to the standard decoder, up to
-#: 6.3x; the first parse of a process that has not run :func:`warm_up`). NPZ and Parquet:
-#: until the declared decoded size is known (a body stored uncompressed).
+#: with bench/upload_memory.py and the paths it does not take, rounded up with a margin; kept
+#: from before the readers were made leaner: the precise CSV pass of an invalid body measured
+#: 6.7x, a CSV bomb parsed and encoded for storage 6.3x, JSON arrays left to the standard
+#: decoder 4x; the first parse of a process that has not run :func:`warm_up` is within them).
+#: NPZ and Parquet: until the declared decoded size is known (a body stored uncompressed).
 MEMORY_PER_BODY_BYTE: dict[str, float] = {"csv": 11.0, "json": 7.0, "npz": 5.0, "parquet": 7.0}
 #: NPZ and Parquet: peak memory per byte of the declared decoded size (on top of the body).
 MEMORY_PER_DECODED_BYTE: dict[str, float] = {"npz": 4.5, "parquet": 6.0}
