@@ -1,9 +1,10 @@
 """CSV passes: a header row, then one sample per record (UTF-8, optional BOM, ``\n``/``\r\n``).
 
-Fast path: ``pyarrow.csv``'s streaming reader with explicit column types (blocks parsed ahead
-on Arrow's threads), each record batch (about ``_CSV_BLOCK_BYTES`` of body) converted straight
-into the final arrays, allocated once for the body's line count, and freed: the peak is the
-final arrays and a few batches, not the body's Arrow table; vectorised checks. On any
+Fast path: ``pyarrow.csv`` with explicit column types on slices of about ``_CSV_SLICE_BYTES``
+of the body (multi-threaded, the next slice parsed in the background while the batches of the
+one before are converted), each record batch converted straight into the final arrays,
+allocated once for the body's line count, and freed: the peak is the final arrays and two
+slices, not the body's Arrow table; vectorised checks. On any
 failure, and when a number cell carries surrounding spaces or tabs (which Arrow's number
 reader trims, though they are not allowed), the body is parsed again by a slow precise pass
 (Python ``csv``) that locates the physical line; both passes share the number parser (Arrow's
@@ -18,6 +19,7 @@ import io
 import re
 from array import array
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -44,6 +46,7 @@ from .times import parse_time_strings
 
 _CSV_BLOCK_ROWS = 65_536
 _CSV_BLOCK_BYTES = 1 << 20
+_CSV_SLICE_BYTES = 4 << 20
 _BOM = b"\xef\xbb\xbf"
 #: A line and its terminator (``\r\n``, ``\r`` or ``\n``), or a last line without one.
 _LINE = re.compile(r"[^\r\n]*(?:\r\n?|\n)|[^\r\n]+")
@@ -111,30 +114,60 @@ def _arrow_csv_type(name: str) -> pa.DataType:
     return pa.float64()
 
 
+def _slices(body: bytes) -> Iterator[tuple[int, int]]:
+    """The data of the body (after the header line) in slices of about ``_CSV_SLICE_BYTES``,
+    each ending with a line break (a record end on the fast path: no line break inside a
+    value) or the body's end."""
+    lo = body.find(b"\n") + 1 or len(body)
+    while lo < len(body):
+        hi = body.find(b"\n", min(lo + _CSV_SLICE_BYTES, len(body)))
+        hi = len(body) if hi < 0 else hi + 1
+        yield lo, hi
+        lo = hi
+
+
 def _open_arrow(
     body: bytes, header: list[str], types: dict[str, pa.DataType], include: list[str]
 ) -> Iterator[pa.RecordBatch]:
     """The record batches (about ``_CSV_BLOCK_BYTES`` of body each) of the columns
-    ``include``, read as they are asked for; any Arrow error raises FastPathError."""
-    try:
-        reader = pacsv.open_csv(
-            pa.BufferReader(body),
-            read_options=pacsv.ReadOptions(
-                column_names=header, skip_rows=1, use_threads=True, block_size=_CSV_BLOCK_BYTES
-            ),
-            parse_options=pacsv.ParseOptions(newlines_in_values=False),
-            convert_options=pacsv.ConvertOptions(
-                column_types=types,
-                include_columns=include,
-                null_values=[""],
-                strings_can_be_null=False,
-                quoted_strings_can_be_null=False,
-                check_utf8=True,
-            ),
-        )
-        yield from reader
-    except (pa.ArrowInvalid, pa.ArrowNotImplementedError, pa.ArrowTypeError):
-        raise FastPathError() from None
+    ``include``: each slice of :func:`_slices` is parsed by Arrow (multi-threaded) in the
+    background while the batches of the one before are consumed, so at most two slices are
+    held in Arrow form. Any Arrow error raises FastPathError."""
+    buf = pa.py_buffer(body)
+    read_options = pacsv.ReadOptions(
+        column_names=header, use_threads=True, block_size=_CSV_BLOCK_BYTES
+    )
+    parse_options = pacsv.ParseOptions(newlines_in_values=False)
+    convert_options = pacsv.ConvertOptions(
+        column_types=types,
+        include_columns=include,
+        null_values=[""],
+        strings_can_be_null=False,
+        quoted_strings_can_be_null=False,
+        check_utf8=True,
+    )
+
+    def read(lo: int, hi: int) -> pa.Table:
+        try:
+            return pacsv.read_csv(
+                pa.BufferReader(buf.slice(lo, hi - lo)),
+                read_options=read_options,
+                parse_options=parse_options,
+                convert_options=convert_options,
+            )
+        except (pa.ArrowInvalid, pa.ArrowNotImplementedError, pa.ArrowTypeError):
+            raise FastPathError() from None
+
+    slices = _slices(body)
+    with ThreadPoolExecutor(1, thread_name_prefix="csv-slices") as pool:
+        first = next(slices, None)
+        pending = pool.submit(read, *first) if first is not None else None
+        while pending is not None:
+            table = pending.result()
+            after = next(slices, None)
+            pending = pool.submit(read, *after) if after is not None else None
+            yield from table.to_batches()
+            del table
 
 
 def _has_padded_number(body: bytes, header: list[str]) -> bool:

@@ -28,8 +28,8 @@ CHECK = 128  # rows per block of the value checks in these tests
 
 @pytest.fixture
 def small_batches(monkeypatch: pytest.MonkeyPatch) -> list[int]:
-    """Batches of :data:`BLOCK` bytes, value checks per :data:`CHECK` rows; returns the row
-    counts of the batches converted."""
+    """Batches of :data:`BLOCK` bytes in slices of three, value checks per :data:`CHECK` rows;
+    returns the row counts of the batches converted."""
     seen: list[int] = []
     add = tio_csv._FastColumns.add
 
@@ -38,6 +38,7 @@ def small_batches(monkeypatch: pytest.MonkeyPatch) -> list[int]:
         add(self, batch)
 
     monkeypatch.setattr(tio_csv, "_CSV_BLOCK_BYTES", BLOCK)
+    monkeypatch.setattr(tio_csv, "_CSV_SLICE_BYTES", 3 * BLOCK)  # slices parsed at once
     monkeypatch.setattr(checks, "CHECK_ROWS", CHECK)
     monkeypatch.setattr(tio_csv._FastColumns, "add", counting_add)
     return seen
@@ -213,6 +214,7 @@ def test_a_lone_carriage_return_ends_a_record_as_in_the_slow_pass(
 def test_arrow_memory_held_is_a_few_batches(monkeypatch: pytest.MonkeyPatch) -> None:
     """While the pass is converted, Arrow holds a few batches, not the body's table."""
     monkeypatch.setattr(tio_csv, "_CSV_BLOCK_BYTES", 64 << 10)
+    monkeypatch.setattr(tio_csv, "_CSV_SLICE_BYTES", 256 << 10)
     held: list[int] = []
     add = tio_csv._FastColumns.add
 
