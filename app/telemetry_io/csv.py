@@ -281,8 +281,14 @@ class _FastColumns:
 def _parse_csv_fast(body: bytes, header: list[str], opts: Options) -> Telemetry:
     if _has_padded_number(body, header):
         raise FastPathError()
+    batches = _open_arrow(body, header, {h: _arrow_csv_type(h) for h in header}, header)
+    first = next(batches, None)
+    # the lines are counted while the second slice is parsed in the background
     out = _FastColumns(header, _row_capacity(body, opts))
-    for batch in _open_arrow(body, header, {h: _arrow_csv_type(h) for h in header}, header):
+    if first is not None:
+        out.add(first)
+        del first
+    for batch in batches:
         out.add(batch)
         del batch
     release()
