@@ -1,18 +1,26 @@
 """CSV passes: a header row, then one sample per record (UTF-8, optional BOM, ``\n``/``\r\n``).
 
-Fast path: ``pyarrow.csv`` with explicit column types (multi-threaded), vectorised checks. On
-any failure, and when a number cell carries surrounding spaces or tabs (which Arrow's number
-reader trims, though they are not allowed), the body is parsed again by a slow precise
-pass (Python ``csv``) that locates the physical line; both passes share the number parser
-(Arrow's cast) and all value checks.
+Fast path: ``pyarrow.csv`` with explicit column types on slices of about ``_CSV_SLICE_BYTES``
+of the body (multi-threaded, the next slice parsed in the background while the batches of the
+one before are converted), each record batch converted straight into the final arrays,
+allocated once for the body's line count, and freed: the peak is the final arrays and two
+slices, not the body's Arrow table; vectorised checks. On any
+failure, and when a number cell carries surrounding spaces or tabs (which Arrow's number
+reader trims, though they are not allowed), the body is parsed again by a slow precise pass
+(Python ``csv``) that locates the physical line; both passes share the number parser (Arrow's
+cast) and all value checks.
 """
 
 from __future__ import annotations
 
+import bisect
 import csv
 import io
+import re
 from array import array
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
@@ -34,11 +42,14 @@ from .checks import (
     stack_for,
 )
 from .errors import CellError, PassTooLarge, PassValidationError, show
-from .times import parse_time_chunks, parse_time_strings
+from .times import parse_time_strings
 
 _CSV_BLOCK_ROWS = 65_536
-_CSV_BLOCK_BYTES = 4 << 20
+_CSV_BLOCK_BYTES = 1 << 20
+_CSV_SLICE_BYTES = 4 << 20
 _BOM = b"\xef\xbb\xbf"
+#: A line and its terminator (``\r\n``, ``\r`` or ``\n``), or a last line without one.
+_LINE = re.compile(r"[^\r\n]*(?:\r\n?|\n)|[^\r\n]+")
 #: A space or tab next to a field boundary: a cell that may be a padded number.
 _PADDING = tuple(w + s for w in (b" ", b"\t") for s in (b",", b"\n", b"\r")) + tuple(
     s + w for w in (b" ", b"\t") for s in (b",", b"\n", b"\r")
@@ -103,76 +114,195 @@ def _arrow_csv_type(name: str) -> pa.DataType:
     return pa.float64()
 
 
-def _read_arrow(
+def _slices(body: bytes) -> Iterator[tuple[int, int]]:
+    """The data of the body (after the header line) in slices of about ``_CSV_SLICE_BYTES``,
+    each ending with a line break (a record end on the fast path: no line break inside a
+    value) or the body's end."""
+    lo = body.find(b"\n") + 1 or len(body)
+    while lo < len(body):
+        hi = body.find(b"\n", min(lo + _CSV_SLICE_BYTES, len(body)))
+        hi = len(body) if hi < 0 else hi + 1
+        yield lo, hi
+        lo = hi
+
+
+def _open_arrow(
     body: bytes, header: list[str], types: dict[str, pa.DataType], include: list[str]
-) -> pa.Table:
-    try:
-        return pacsv.read_csv(
-            pa.BufferReader(body),
-            read_options=pacsv.ReadOptions(
-                column_names=header, skip_rows=1, use_threads=True, block_size=_CSV_BLOCK_BYTES
-            ),
-            parse_options=pacsv.ParseOptions(newlines_in_values=False),
-            convert_options=pacsv.ConvertOptions(
-                column_types=types,
-                include_columns=include,
-                null_values=[""],
-                strings_can_be_null=False,
-                quoted_strings_can_be_null=False,
-                check_utf8=True,
-            ),
-        )
-    except (pa.ArrowInvalid, pa.ArrowNotImplementedError, pa.ArrowTypeError):
-        raise FastPathError() from None
+) -> Iterator[pa.RecordBatch]:
+    """The record batches (about ``_CSV_BLOCK_BYTES`` of body each) of the columns
+    ``include``: each slice of :func:`_slices` is parsed by Arrow (multi-threaded) in the
+    background while the batches of the one before are consumed, so at most two slices are
+    held in Arrow form. Any Arrow error raises FastPathError."""
+    buf = pa.py_buffer(body)
+    read_options = pacsv.ReadOptions(
+        column_names=header, use_threads=True, block_size=_CSV_BLOCK_BYTES
+    )
+    parse_options = pacsv.ParseOptions(newlines_in_values=False)
+    convert_options = pacsv.ConvertOptions(
+        column_types=types,
+        include_columns=include,
+        null_values=[""],
+        strings_can_be_null=False,
+        quoted_strings_can_be_null=False,
+        check_utf8=True,
+    )
+
+    def read(lo: int, hi: int) -> pa.Table:
+        try:
+            return pacsv.read_csv(
+                pa.BufferReader(buf.slice(lo, hi - lo)),
+                read_options=read_options,
+                parse_options=parse_options,
+                convert_options=convert_options,
+            )
+        except (pa.ArrowInvalid, pa.ArrowNotImplementedError, pa.ArrowTypeError):
+            raise FastPathError() from None
+
+    slices = _slices(body)
+    with ThreadPoolExecutor(1, thread_name_prefix="csv-slices") as pool:
+        first = next(slices, None)
+        pending = pool.submit(read, *first) if first is not None else None
+        while pending is not None:
+            table = pending.result()
+            after = next(slices, None)
+            pending = pool.submit(read, *after) if after is not None else None
+            yield from table.to_batches()
+            del table
 
 
 def _has_padded_number(body: bytes, header: list[str]) -> bool:
     """Whether a numeric cell has surrounding spaces or tabs (Arrow's number reader trims
-    them); read again as text only when the body holds a blank next to a field boundary."""
+    them); read again as text, one batch at a time, only when the body holds a blank next to
+    a field boundary."""
     if not _may_be_padded(body):
         return False
     numeric = [h for h in header if h not in ("time", "mode")]
-    table = _read_arrow(body, header, dict.fromkeys(numeric, pa.string()), numeric)
-    return any(
-        pc.any(pc.match_substring_regex(table.column(h), r"^[ \t]|[ \t]$")).as_py() for h in numeric
-    )
+    for batch in _open_arrow(body, header, dict.fromkeys(numeric, pa.string()), numeric):
+        for h in numeric:
+            if pc.any(pc.match_substring_regex(batch.column(h), r"^[ \t]|[ \t]$")).as_py():
+                return True
+    return False
+
+
+def _row_capacity(body: bytes, opts: Options) -> int:
+    """The most data rows the body can hold on the fast path (a record per line, no line break
+    inside a value; blank lines hold none), at most the row limit."""
+    u = np.frombuffer(body, dtype=np.uint8)
+    step = 1 << 20
+    breaks = sum(int(np.count_nonzero(u[i : i + step] == 10)) for i in range(0, u.size, step))
+    lines = breaks + (0 if body.endswith(b"\n") else 1)
+    return max(0, min(lines - 1, opts.max_samples))
+
+
+class _FastColumns:
+    """The final arrays of the fast path, allocated once for :func:`_row_capacity` rows (pages
+    never written are never resident) and filled one Arrow batch at a time, so that the body's
+    Arrow form is held for one batch only. ``failed``: a batch the fast path cannot convert
+    (a null, a cell error, an ``mtq`` other than 0 or 1); the later batches are only counted
+    (the row limit comes first). ``mtq`` is kept as booleans (a byte a row, not eight)."""
+
+    def __init__(self, header: list[str], capacity: int) -> None:
+        self.capacity = capacity
+        self.stacks: dict[tuple[str, ...], NDArray[np.float64]] = {}
+        self.numbers: dict[str, NDArray[np.float64]] = {}
+        self.mtq = np.empty(capacity if "mtq" in header else 0, dtype=bool)
+        for h in header:
+            if h not in ("time", "mode", "mtq"):
+                dest = stack_for(h, capacity, self.stacks)
+                self.numbers[h] = np.empty(capacity) if dest is None else dest
+        self.time = np.empty(capacity)
+        self.fmt: str | None = None
+        self.labels: dict[str, int] = {}
+        self.codes: NDArray[np.integer[Any]] = np.empty(capacity, np.uint8)
+        self.rows = 0
+        self.failed = False
+
+    def add(self, batch: pa.RecordBatch) -> None:
+        lo, hi = self.rows, self.rows + batch.num_rows
+        self.rows = hi
+        # more rows than lines (a lone carriage return): the slow pass reads them
+        self.failed |= hi > self.capacity
+        if self.failed:
+            return
+        if any(c.null_count for c in batch.columns):
+            self.failed = True
+            return
+        for h, dest in self.numbers.items():
+            dest[lo:hi] = batch.column(h).to_numpy(zero_copy_only=False)
+        if self.mtq.size:
+            flags = batch.column("mtq").to_numpy(zero_copy_only=False)
+            if not ((flags == 0) | (flags == 1)).all():  # NaN too: the slow pass names it
+                self.failed = True
+                return
+            self.mtq[lo:hi] = flags != 0
+        try:
+            self.time[lo:hi], self.fmt = parse_time_strings(batch.column("time"), self.fmt)
+        except CellError:
+            self.failed = True
+            return
+        self._add_modes(batch.column("mode"), lo, hi)
+
+    def _add_modes(self, col: pa.DictionaryArray, lo: int, hi: int) -> None:
+        labels = self.labels
+        local = [labels.setdefault(str(v), len(labels)) for v in col.dictionary.to_pylist()]
+        idx = np.asarray(col.indices.to_numpy(zero_copy_only=False))
+        remap = np.asarray(local, dtype=np.int32)
+        if remap.size and not np.array_equal(remap, np.arange(remap.size)):
+            idx = remap[idx]
+        if len(self.labels) > 256 and self.codes.dtype == np.uint8:
+            self.codes = self.codes.astype(np.int32)
+        self.codes[lo:hi] = idx
+
+    def columns(self) -> tuple[dict[str, NDArray[np.float64]], Mode]:
+        """The filled arrays (``rows`` of them; cut to size, one at a time, when blank lines
+        left some capacity unused) and the modes."""
+        n = self.rows
+
+        def cut(a: Any) -> Any:
+            return a if len(a) == n else np.ascontiguousarray(a[:n])
+
+        cols: dict[str, NDArray[np.float64]] = {}
+        for h in self.numbers:
+            group = next((g for g in self.stacks if h in g), None)
+            if group is None:
+                cols[h] = cut(self.numbers[h])
+            else:
+                self.stacks[group] = stack = cut(self.stacks[group])
+                cols[h] = stack[:, group.index(h)]
+        cols["time"] = cut(self.time)
+        if self.mtq.size:
+            cols["mtq"] = cut(self.mtq)  # booleans: every rule on mtq holds for them
+        self.numbers, self.stacks = {}, {}
+        self.time = np.empty(0)
+        mode = Mode(list(self.labels), cut(self.codes))
+        return cols, mode
 
 
 def _parse_csv_fast(body: bytes, header: list[str], opts: Options) -> Telemetry:
     if _has_padded_number(body, header):
         raise FastPathError()
-    table = _read_arrow(body, header, {h: _arrow_csv_type(h) for h in header}, header)
-    n = table.num_rows
+    batches = _open_arrow(body, header, {h: _arrow_csv_type(h) for h in header}, header)
+    first = next(batches, None)
+    # the lines are counted while the second slice is parsed in the background
+    out = _FastColumns(header, _row_capacity(body, opts))
+    if first is not None:
+        out.add(first)
+        del first
+    for batch in batches:
+        out.add(batch)
+        del batch
+    release()
+    n = out.rows
     if n > opts.max_samples:
         raise PassTooLarge(n, opts.max_samples)
-    if n == 0 or any(table.column(h).null_count for h in header):
+    if n == 0 or out.failed:
         raise FastPathError()
-    # each Arrow column is dropped once converted (no combined copies)
-    columns = {h: table.column(h) for h in header}
-    del table
+    cols, mode = out.columns()
+    del out
     try:
-        cols: dict[str, NDArray[np.float64]] = {}
-        stacks: dict[tuple[str, ...], NDArray[np.float64]] = {}
-        for h in header:
-            if h not in ("time", "mode"):
-                dest = stack_for(h, n, stacks)
-                cols[h] = _fill(np.empty(n) if dest is None else dest, columns.pop(h))
-                release()
-        cols["time"] = parse_time_chunks(columns.pop("time"))
-        release()
-        mode = Mode.from_arrow(columns.pop("mode"))
         return build(cols, mode, opts, n)
     except CellError:
         raise FastPathError() from None
-
-
-def _fill(dest: NDArray[np.float64], col: pa.ChunkedArray) -> NDArray[np.float64]:
-    """Copy a float64 column chunk by chunk into ``dest`` (and return it)."""
-    lo = 0
-    for chunk in col.chunks:
-        dest[lo : lo + len(chunk)] = chunk.to_numpy(zero_copy_only=False)
-        lo += len(chunk)
-    return dest
 
 
 def _decode_csv(body: bytes, header: list[str]) -> str:
@@ -191,6 +321,29 @@ def _decode_csv(body: bytes, header: list[str]) -> str:
         raise PassValidationError("invalid UTF-8", row=row, line=line, column=col) from None
 
 
+class _Lines:
+    """The physical line of every row, stored as the rows where the line stops being the
+    previous row's plus one (after blank lines, multi-line records), not one number a row."""
+
+    def __init__(self) -> None:
+        self.rows = array("q")  # a row where the offset changes, and the line there
+        self.starts = array("q")
+        self.count = 0
+
+    def __len__(self) -> int:
+        return self.count
+
+    def append(self, line: int) -> None:
+        if not self.rows or self[self.count - 1] + 1 != line:
+            self.rows.append(self.count)
+            self.starts.append(line)
+        self.count += 1
+
+    def __getitem__(self, i: int) -> int:
+        j = bisect.bisect_right(self.rows, i) - 1
+        return self.starts[j] + (i - self.rows[j])
+
+
 class _SlowPass:
     """The precise pass: Python ``csv`` records with physical lines, converted per block of
     ``_CSV_BLOCK_ROWS`` rows (the first cell problem of a block is reported at once)."""
@@ -198,7 +351,7 @@ class _SlowPass:
     def __init__(self, header: list[str], opts: Options) -> None:
         self.header = header
         self.opts = opts
-        self.lines = array("q")  # the physical line of every row
+        self.lines = _Lines()  # the physical line of every row
         self.buf: list[list[str]] = [[] for _ in header]
         self.parts: dict[str, list[NDArray[np.float64]]] = {h: [] for h in header if h != "mode"}
         self.mode_parts: list[pa.Array] = []
@@ -231,6 +384,7 @@ class _SlowPass:
             ) from None
         for col in self.buf:
             col.clear()
+        release()
 
     def add(self, rec: list[str], start: int) -> None:
         """One non-blank record starting on physical line ``start``."""
@@ -255,7 +409,18 @@ class _SlowPass:
         self.flush()
         n = len(self.lines)
         check_count(n, self.opts)
-        cols = {name: np.concatenate(p) for name, p in self.parts.items()}
+        # each column's blocks are joined (a group's straight into its (n, k) array) and freed
+        cols: dict[str, NDArray[np.float64]] = {}
+        stacks: dict[tuple[str, ...], NDArray[np.float64]] = {}
+        for name in list(self.parts):
+            parts = self.parts.pop(name)
+            dest = stack_for(name, n, stacks) if name != "time" else None
+            cols[name] = dest = np.empty(n) if dest is None else dest
+            lo = 0
+            for part in parts:
+                dest[lo : lo + len(part)] = part
+                lo += len(part)
+            del parts
         mode = Mode.from_arrow(pa.chunked_array(self.mode_parts, pa.string()))
         try:
             return build(cols, mode, self.opts, n)
@@ -268,7 +433,10 @@ class _SlowPass:
 def _parse_csv_slow(body: bytes, header: list[str], opts: Options) -> Telemetry:
     """The precise pass (:class:`_SlowPass`) over the whole body."""
     text = _decode_csv(body, header)
-    reader = csv.reader(io.StringIO(text, newline=""), strict=True)
+    # the lines as Python's csv with newline="" splits them, read from the text (an
+    # io.StringIO would hold a copy of four bytes a character)
+    lines = (m.group() for m in _LINE.finditer(text))
+    reader = csv.reader(lines, strict=True)
     slow = _SlowPass(header, opts)
     try:
         next(reader, None)
@@ -282,4 +450,5 @@ def _parse_csv_slow(body: bytes, header: list[str], opts: Options) -> Telemetry:
         raise PassValidationError(
             f"malformed CSV: {e}", row=len(slow.lines) + 1, line=reader.line_num
         ) from None
+    del text, lines, reader
     return slow.finish()

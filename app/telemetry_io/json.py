@@ -27,7 +27,7 @@ from .checks import Mode, Options, check_columns, check_count, check_lengths, is
 from .columns import ColumnSource, convert_columns
 from .errors import CellError, PassTooLarge, PassValidationError, show
 from .json_arrays import read_numbers, read_strings
-from .times import parse_time_strings
+from .times import parse_time_chunks, parse_time_strings
 
 _WS = re.compile(r"[ \t\n\r]*")
 _DECODER = json.JSONDecoder()
@@ -149,7 +149,7 @@ def _fast_member(
     if not is_known_column(key) or any(c.name == key for c in seen):
         return None
     first = body[idx + 1 : idx + 64].lstrip(b" \t\r\n")[:1]
-    if first == b'"' and key in ("time", "mode"):
+    if (first == b'"' and key in ("time", "mode")) or (first == b"]" and key == "mode"):
         strings = read_strings(body, idx)
         if strings is None:
             return None
@@ -158,9 +158,9 @@ def _fast_member(
             if key == "mode":
                 col.values = Mode.from_arrow(strings[0])
             else:
-                col.values = parse_time_strings(strings[0])[0] if len(strings[0]) else None
+                col.values = parse_time_chunks(strings[0]) if len(strings[0]) else None
         except CellError as e:
-            col.error = e
+            col.error = e.with_traceback(None)  # its frames would keep the values alive
         return (col, strings[1]) if col.values is not None or col.error is not None else None
     if first == b'"' or key == "mode":
         return None
@@ -265,7 +265,7 @@ def _read_member(key: str, value: Any, seen: list[_Column]) -> _Column:
         try:
             col.values = _convert(key, value)
         except CellError as e:
-            col.error = e
+            col.error = e.with_traceback(None)  # its frames would keep the values alive
     return col
 
 
