@@ -52,6 +52,19 @@ def spacecraft_payload(**overrides: Any) -> dict[str, Any]:
     return {k: v for k, v in body.items() if v is not None}
 
 
+def random_attitude_and_field(rng: np.random.Generator, n: int) -> tuple[Any, Any]:
+    """Random unit quaternions (rows whose norm is not 1 to float precision replaced by the
+    identity, so they pass the upload's norm check exactly) and a field of 3 decimals within
+    100,000 nT: (q (n, 4), b_nT (n, 3))."""
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    qn = np.sqrt(np.einsum("ij,ij->i", q, q))
+    q[np.abs(qn - 1) > 4 * np.finfo(float).eps] = [1.0, 0.0, 0.0, 0.0]
+    b = rng.normal(0, 2e4, (n, 3)).round(3)
+    b[np.linalg.norm(b, axis=1) > 1e5] = 0.0
+    return q, b
+
+
 def make_telemetry(
     *,
     n: int = 20,

@@ -19,6 +19,7 @@ from app.telemetry_io import PassTooLarge, PassValidationError, checks, parse_pa
 from app.telemetry_io import csv as tio_csv
 from app.telemetry_io.checks import Options
 from calib_core import Telemetry
+from tests.helpers.factories import random_attitude_and_field
 
 CSV = "text/csv"
 T0 = 1_773_964_800.0  # 2026-03-20T00:00:00Z
@@ -53,12 +54,7 @@ def _no_slow_path(monkeypatch: pytest.MonkeyPatch) -> None:
 
 def _telemetry(n: int, labels: list[str] | None = None) -> Telemetry:
     rng = np.random.default_rng(11)
-    q = rng.normal(size=(n, 4))
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    qn = np.sqrt(np.einsum("ij,ij->i", q, q))
-    q[np.abs(qn - 1) > 4 * np.finfo(float).eps] = [1.0, 0.0, 0.0, 0.0]
-    b = rng.normal(0, 2e4, (n, 3)).round(3)
-    b[np.linalg.norm(b, axis=1) > 1e5] = 0.0
+    q, b = random_attitude_and_field(rng, n)
     labels = labels or ["earth", "sun", "safe, hold", 'q"uote', "Ωmega"]
     return Telemetry(
         time_unix=T0 + 0.1 * np.arange(n),

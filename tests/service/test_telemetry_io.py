@@ -32,6 +32,7 @@ from app.telemetry_io import (
 from app.telemetry_io import csv as tio_csv
 from app.telemetry_io.checks import Options
 from calib_core import Telemetry, unix_to_iso
+from tests.helpers.factories import random_attitude_and_field
 
 T0 = 1_773_964_800.0  # 2026-03-20T00:00:00Z
 CSV = "text/csv"
@@ -563,12 +564,7 @@ def _random_floats(rng: np.random.Generator, n: int) -> np.ndarray:
 
 def _random_telemetry(rng: np.random.Generator, n: int) -> Telemetry:
     t = T0 + np.cumsum(rng.uniform(1e-3, 20.0, n))
-    q = rng.normal(size=(n, 4))
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    qn = np.sqrt(np.einsum("ij,ij->i", q, q))
-    q[np.abs(qn - 1) > 4 * np.finfo(float).eps] = [1.0, 0.0, 0.0, 0.0]
-    b = rng.normal(0, 2e4, (n, 3)).round(3)
-    b[np.linalg.norm(b, axis=1) > 1e5] = 0.0
+    q, b = random_attitude_and_field(rng, n)
     return Telemetry(
         time_unix=t,
         b_nT=b,
