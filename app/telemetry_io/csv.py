@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import bisect
 import csv
+import gc
 import io
 import re
 from array import array
@@ -48,8 +49,10 @@ _CSV_BLOCK_ROWS = 65_536
 _CSV_BLOCK_BYTES = 1 << 20
 _CSV_SLICE_BYTES = 4 << 20
 _BOM = b"\xef\xbb\xbf"
-#: A line and its terminator (``\r\n``, ``\r`` or ``\n``), or a last line without one.
-_LINE = re.compile(r"[^\r\n]*(?:\r\n?|\n)|[^\r\n]+")
+#: A line and its terminator (``\r\n``, ``\r`` or ``\n``), or a last line without one: the
+#: physical lines as Python's csv module with newline="" splits them, found in the UTF-8
+#: bytes (no byte of a multi-byte character is a CR or an LF).
+_LINE_BYTES = re.compile(rb"[^\r\n]*(?:\r\n?|\n)|[^\r\n]+")
 #: A space or tab next to a field boundary: a cell that may be a padded number.
 _PADDING = tuple(w + s for w in (b" ", b"\t") for s in (b",", b"\n", b"\r")) + tuple(
     s + w for w in (b" ", b"\t") for s in (b",", b"\n", b"\r")
@@ -103,7 +106,12 @@ def parse_csv(body: bytes, opts: Options) -> Telemetry:
     try:
         return _parse_csv_fast(body, header, opts)
     except FastPathError:
-        return _parse_csv_slow(body, header, opts)
+        pass  # the precise pass after the except block: the fast path's frames are let go
+    # and what they held (its arrays, the reader's batches, partly in reference cycles) is
+    # freed and given back before the precise pass allocates its own
+    gc.collect()
+    release()
+    return _parse_csv_slow(body, header, opts)
 
 
 def _arrow_csv_type(name: str) -> pa.DataType:
@@ -365,7 +373,10 @@ class _SlowPass:
             elif name == "mode":
                 self.mode_parts.append(arr)
             else:
-                self.parts[name].append(strings_to_float(arr, name))
+                vals = strings_to_float(arr, name)
+                if name == "mtq" and bool(np.all((vals == 0.0) | (vals == 1.0))):
+                    vals = vals.astype(bool)  # a byte a row until the pass is assembled
+                self.parts[name].append(vals)
 
         return run
 
@@ -432,10 +443,10 @@ class _SlowPass:
 
 def _parse_csv_slow(body: bytes, header: list[str], opts: Options) -> Telemetry:
     """The precise pass (:class:`_SlowPass`) over the whole body."""
-    text = _decode_csv(body, header)
-    # the lines as Python's csv with newline="" splits them, read from the text (an
-    # io.StringIO would hold a copy of four bytes a character)
-    lines = (m.group() for m in _LINE.finditer(text))
+    _decode_csv(body, header)  # checked as UTF-8 (the first bad byte is reported), not kept
+    # the lines as Python's csv with newline="" splits them, decoded one at a time from the
+    # body (the whole text, or an io.StringIO of it, would be held beside the rows' values)
+    lines = (m.group().decode("utf-8") for m in _LINE_BYTES.finditer(body))
     reader = csv.reader(lines, strict=True)
     slow = _SlowPass(header, opts)
     try:
@@ -450,5 +461,5 @@ def _parse_csv_slow(body: bytes, header: list[str], opts: Options) -> Telemetry:
         raise PassValidationError(
             f"malformed CSV: {e}", row=len(slow.lines) + 1, line=reader.line_num
         ) from None
-    del text, lines, reader
+    del lines, reader
     return slow.finish()
