@@ -6,8 +6,8 @@ for a bomb of each format:
 
 - CSV: the densest valid-looking body, 5,000,000 rows of ``i,0,0,0,e,0`` (CSV has no
   compression; ``Content-Encoding`` is not accepted, so this is the most rows per byte), and
-  two variants the CSV precise pass reads: its last row a field short (``csv-bomb-invalid``,
-  422 at the last row) and a mode label ``"e, f"`` (``csv-bomb-spaced``, valid);
+  the same with its last row a field short (``csv-bomb-invalid``: the fast path reads it to
+  the end and refuses it, the CSV precise pass reads it again and answers 422 at that row);
 - JSON: five columns of 2,000,000 three-character numbers ``0.0`` (the most Python objects
   per byte while a column is decoded);
 - NPZ: a zip bomb, four members of 64 Mi float64 zeros (2 GiB) deflated to about 2 MB;
@@ -184,14 +184,6 @@ def csv_bomb_invalid() -> bytes:
     return csv_bomb()[: -len(b",0\n")] + b"\n"
 
 
-def csv_bomb_spaced() -> bytes:
-    """The CSV bomb with the mode label ``"e, f"`` (valid, but a space after a comma sends it
-    to the precise pass, as a possibly padded number would)."""
-    n = 5_000_000
-    lines = np.char.add(np.arange(n).astype(str), ',0,0,0,"e, f",0\n')
-    return b"time,bx,by,bz,mode,mtq\n" + "".join(lines.tolist()).encode()
-
-
 def json_bomb() -> bytes:
     n = 2_000_000
     zeros = "[" + ",".join(["0.0"] * n) + "]"
@@ -243,7 +235,6 @@ CASES: dict[str, tuple[Callable[[], bytes], str]] = {
     "parquet-day": (parquet_day, "application/vnd.apache.parquet"),
     "csv-bomb": (csv_bomb, "text/csv"),
     "csv-bomb-invalid": (csv_bomb_invalid, "text/csv"),
-    "csv-bomb-spaced": (csv_bomb_spaced, "text/csv"),
     "json-bomb": (json_bomb, "application/json"),
     "npz-bomb": (npz_bomb, "application/x-npz"),
     "parquet-bomb": (parquet_bomb, "application/vnd.apache.parquet"),

@@ -269,3 +269,32 @@ def test_mtq_is_read_as_flags_in_the_fast_path(
             parse_pass(_body(bad), CSV)
         assert (info.value.row, info.value.column) == (1501, "mtq")
         assert message in str(info.value)
+
+
+def test_the_precise_pass_starts_after_the_fast_path_let_go(
+    monkeypatch: pytest.MonkeyPatch, small_batches: list[int]
+) -> None:
+    """A body the fast path reads to its end and then refuses (the last row a field short):
+    its final arrays are freed before the precise pass allocates its own, and the precise pass
+    reports the row."""
+    import weakref
+
+    made: list[weakref.ref[Any]] = []
+    alive_at_slow: list[bool] = []
+    init, slow = tio_csv._FastColumns.__init__, tio_csv._parse_csv_slow
+
+    def tracked(self: Any, *a: Any) -> None:
+        init(self, *a)
+        made.append(weakref.ref(self))
+
+    def checked(*a: Any) -> Any:
+        alive_at_slow.extend(r() is not None for r in made)
+        return slow(*a)
+
+    monkeypatch.setattr(tio_csv._FastColumns, "__init__", tracked)
+    monkeypatch.setattr(tio_csv, "_parse_csv_slow", checked)
+    rows = "".join(f"{i},1.5,2,3,e,{i % 2}\n" for i in range(2000))
+    body = ("time,bx,by,bz,mode,mtq\n" + rows + "2000,1,2,3,e\n").encode()
+    with pytest.raises(PassValidationError) as err:
+        parse_pass(body, "text/csv")
+    assert err.value.row == 2001 and made and alive_at_slow == [False]
