@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 from scipy import stats
 
 from ._arrays import BoolArray, FloatArray
-from ._blocks import Blocks
+from ._blocks import Blocks, orbit_period_s
 from ._companion import Fit, Layout, d_matrix, d_sigma_matrix
 from .config import EstimationConfig
 from .context import Context
@@ -93,6 +93,18 @@ def make_terms(ctx: Context, blocks: Blocks, degree: int) -> Terms:
         fitted = np.zeros(m, dtype=bool)
         u = np.zeros((len(blocks), m))
     return Terms(t0, span, degree, tau, names, h_ref, h_std, dev_max, fitted, u)
+
+
+def block_basics(ctx: Context, blocks: Blocks) -> tuple[Terms, float, FloatArray]:
+    """What ``twostep`` and ``attitude_ls`` both need of a block plan, made once per plan
+    (:meth:`Context.for_blocks`): the drift and regressor basis at degree 0, the orbit
+    period (s) and the block means of the measured field ((K, 3), magnetometer frame, nT)."""
+    terms = ctx.for_blocks(blocks, "terms", lambda: make_terms(ctx, blocks, 0))
+    period_s = ctx.for_blocks(
+        blocks, "period", lambda: orbit_period_s(ctx.r_km, ctx.v_km_s, blocks.index)
+    )
+    b_mean = ctx.for_blocks(blocks, "b_mean", lambda: blocks.mean(ctx.tm.b_nT))
+    return terms, period_s, b_mean
 
 
 def bias_design(layout: Layout, group: NDArray[np.intp], basis: FloatArray) -> FloatArray:

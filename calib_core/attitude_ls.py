@@ -22,11 +22,11 @@ from numpy.typing import NDArray
 
 from ._arrays import BoolArray, FloatArray
 from ._assemble import assemble_result
-from ._blocks import Blocks, block_rate, cluster_ids, orbit_period_s
+from ._blocks import Blocks, block_rate, cluster_ids
 from ._companion import Fit, Layout, d_matrix, empty_fit, robust_keep, with_model_check
 from ._covariance import batch_covariance, prior_scale_for
 from ._lsq import solve_x
-from ._model_terms import Terms, bias_design, degree_test, make_terms, resolved_degree
+from ._model_terms import Terms, bias_design, block_basics, degree_test, resolved_degree
 from ._ring_current import ring_current_axis_by_block
 from .context import Context, EstimationInputError
 from .frames import matvec
@@ -122,13 +122,12 @@ def _reduce(ctx: Context) -> _Reduced:
     Rd = None
     if ac.external_field == "ring_current":
         Rd = matvec(ref.rows, ring_current_axis_by_block(blocks)) @ ctx.mount
+    terms, period_s, b_mean = block_basics(ctx, blocks)
     return _Reduced(
         blocks=blocks,
-        terms=ctx.for_blocks(blocks, "terms", lambda: make_terms(ctx, blocks, 0)),
-        period_s=ctx.for_blocks(
-            blocks, "period", lambda: orbit_period_s(ctx.r_km, ctx.v_km_s, blocks.index)
-        ),
-        B=ctx.for_blocks(blocks, "b_mean", lambda: blocks.mean(ctx.tm.b_nT)),
+        terms=terms,
+        period_s=period_s,
+        B=b_mean,
         R=R,
         Rd=Rd,
         rdot=block_rate(R, blocks) if ac.time_shift else None,

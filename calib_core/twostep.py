@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from ._arrays import BoolArray, FloatArray
 from ._assemble import assemble_result
-from ._blocks import Blocks, cluster_ids, orbit_period_s
+from ._blocks import Blocks, cluster_ids
 from ._companion import Fit, Layout, d_matrix, empty_fit, robust_keep, with_model_check
 from ._covariance import batch_covariance, prior_scale_for
 from ._lsq import solve_x
@@ -31,8 +31,8 @@ from ._model_terms import (
     Terms,
     bias_at_blocks,
     bias_design,
+    block_basics,
     degree_test,
-    make_terms,
     resolved_degree,
 )
 from ._ring_current import RING_CURRENT_PRIOR_NT, ring_current_axis_by_block
@@ -207,13 +207,12 @@ def _reduce(ctx: Context) -> _Reduced:
     Hd = None
     if tc.external_field == "ring_current":
         Hd = np.einsum("ki,ki->k", ref.b_eci_nT, ring_current_axis_by_block(blocks))
+    terms, period_s, b_mean = block_basics(ctx, blocks)
     return _Reduced(
         blocks=blocks,
-        terms=ctx.for_blocks(blocks, "terms", lambda: make_terms(ctx, blocks, 0)),
-        period_s=ctx.for_blocks(
-            blocks, "period", lambda: orbit_period_s(ctx.r_km, ctx.v_km_s, blocks.index)
-        ),
-        B=ctx.for_blocks(blocks, "b_mean", lambda: blocks.mean(ctx.tm.b_nT)),
+        terms=terms,
+        period_s=period_s,
+        B=b_mean,
         H2=ref.h2_nT2,
         Hd=Hd,
     )
