@@ -210,6 +210,18 @@ class Worker:
             **more,
         }
 
+    def _refuse(self, job: queue.ClaimedJob, error: str, *, retryable: bool, outcome: str) -> None:
+        """End a job that is not run (no attempt left, or a kind this worker lacks)."""
+        queue.fail(
+            self.factory,
+            job,
+            error,
+            retryable=retryable,
+            strategy=self.strategy,
+            on_final=events.job_ended_badly,
+        )
+        _log.error("job %s: %s", outcome, error, extra=self._extra(job))
+
     def _execute(self, job: queue.ClaimedJob) -> None:
         start = time.monotonic()
         if job.previous_error and job.attempt > 1:
@@ -217,28 +229,12 @@ class Worker:
         if job.attempt > job.max_attempts:
             # its worker died during the last attempt allowed
             note = f"{job.previous_error or 'lease expired'}; no attempt left"
-            queue.fail(
-                self.factory,
-                job,
-                note,
-                retryable=True,
-                strategy=self.strategy,
-                on_final=events.job_ended_badly,
-            )
-            _log.error("job dead: %s", note, extra=self._extra(job))
+            self._refuse(job, note, retryable=True, outcome="dead")
             return
         task = self.tasks.get(job.kind)
         if task is None:
             err = f"unknown job kind {job.kind!r}; this worker runs {sorted(self.tasks)}"
-            queue.fail(
-                self.factory,
-                job,
-                err,
-                retryable=False,
-                strategy=self.strategy,
-                on_final=events.job_ended_badly,
-            )
-            _log.error("job failed: %s", err, extra=self._extra(job))
+            self._refuse(job, err, retryable=False, outcome="failed")
             return
         _log.info("job started", extra=self._extra(job))
         beat = _Heartbeat(
