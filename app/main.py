@@ -13,6 +13,7 @@ from fastapi import FastAPI
 from app import __version__
 from app.api import problems
 from app.api.audit_hook import AuditMiddleware
+from app.api.caching import RENDERED_CACHE_BYTES, RenderedCache
 from app.api.deps import install_auth_first
 from app.api.middleware import RequestContextMiddleware
 from app.api.router import API_PREFIX, OPENAPI_TAGS, api_router, root_router
@@ -84,6 +85,7 @@ def create_app(
     app.state.upload_memory = UploadMemoryBudget(
         settings.upload_memory_bytes or default_budget_bytes()
     )
+    app.state.rendered_cache = RenderedCache(RENDERED_CACHE_BYTES)
     problems.install(app)
     app.add_middleware(AuditMiddleware)  # inside the request context: reads its request id
     app.add_middleware(RequestContextMiddleware)

@@ -102,9 +102,7 @@ RENDERED_CACHE_BYTES = 64 << 20
 
 
 def rendered_cache(request: Request) -> RenderedCache:
-    """The app's cache of rendered answers (one per app: tags are per database)."""
-    state = request.app.state
-    cache: RenderedCache | None = getattr(state, "rendered_cache", None)
-    if cache is None:
-        cache = state.rendered_cache = RenderedCache(RENDERED_CACHE_BYTES)
+    """The app's cache of rendered answers (one per app, made by ``create_app``: the tags
+    are per database)."""
+    cache: RenderedCache = request.app.state.rendered_cache
     return cache
