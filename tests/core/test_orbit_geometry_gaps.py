@@ -30,9 +30,9 @@ from calib_core import (
     simulate,
     true_bias_at,
 )
-from tests.helpers.sim_cases import START, gappy_drift_set
+from tests.helpers.sim_cases import START, TEMPERATURE_K_NT, gappy_drift_set, temperature_day
 
-K_T = np.array([5.0, -5.0, 5.0])
+K_T = np.array(TEMPERATURE_K_NT)
 FLOOR_NT = 5.0
 
 
@@ -147,16 +147,7 @@ def test_an_orbital_temperature_cycle_is_undetermined(reference_mean: str) -> No
     """+-12 K at the orbital period: it cancels in the window averages (its term with the
     field's harmonics), so K is reported invalid and not fitted, and the bias is honest and the
     same as without the regressor."""
-    sim = simulate(
-        SimulationSpec(
-            start_unix=START,
-            hours=24.0,
-            step_s=10.0,
-            temperature_amplitude_K=12.0,
-            temperature_coeff_nT_per_K=tuple(K_T),
-            seed=7,
-        )
-    )
+    sim = temperature_day()
     og = _cfg(reference_mean=reference_mean)
     r = _run(sim.telemetry, sim, regressors=["temperature"], **og)
     plain = _run(sim.telemetry, sim, **og)

@@ -93,3 +93,23 @@ def assert_honest(result: Any, truth_bias: np.ndarray, floor_nT: float = HONESTY
             assert abs(err[i]) <= 3 * result.sigma_nT[i] + floor_nT, (
                 f"axis {'xyz'[i]}: error {err[i]:.1f} nT vs sigma {result.sigma_nT[i]:.1f} nT"
             )
+
+
+#: the temperature coefficient of :func:`temperature_day`, nT per K per axis
+TEMPERATURE_K_NT = (5.0, -5.0, 5.0)
+
+
+def temperature_day(time_shift_s: float = 0.0) -> Simulation:
+    """A day at 10 s with a temperature-driven bias: 5 nT/K (:data:`TEMPERATURE_K_NT`) over a
+    +-12 K orbital cycle (the model's 15 nT / 10 % acceptance case), seed 7."""
+    return simulate(
+        SimulationSpec(
+            start_unix=START,
+            hours=24.0,
+            step_s=10.0,
+            temperature_amplitude_K=12.0,
+            temperature_coeff_nT_per_K=TEMPERATURE_K_NT,
+            time_shift_s=time_shift_s,
+            seed=7,
+        )
+    )

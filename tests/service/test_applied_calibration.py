@@ -39,7 +39,7 @@ from calib_core import (
 )
 from tests.helpers.estimates import store
 from tests.helpers.factories import spacecraft_payload, telemetry_csv
-from tests.helpers.sim_cases import START
+from tests.helpers.sim_cases import START, temperature_day
 
 NOISE_NT = 10.0
 FULL_RMS_MAX_NT = 11.5
@@ -89,16 +89,7 @@ def test_full_correction_recovers_the_true_field() -> None:
 
 def test_bias_and_regressors_remove_the_temperature_term() -> None:
     """No D: K (h - h_ref) is all that ``bias`` leaves in (5 nT/K over +-12 K: ~40 nT rms)."""
-    sim = simulate(
-        SimulationSpec(
-            start_unix=START,
-            hours=24.0,
-            step_s=10.0,
-            temperature_amplitude_K=12.0,
-            temperature_coeff_nT_per_K=(5.0, -5.0, 5.0),
-            seed=7,
-        )
-    )
+    sim = temperature_day()
     cfg = EstimationConfig.from_dict({"estimation": {"regressors": ["temperature"]}})
     r = estimate(sim.telemetry, [sim.tle], cfg, "attitude_ls")
     with_k = _rms_error(sim, _corrected(sim, r, "bias+regressors"))

@@ -23,25 +23,15 @@ from calib_core import (
     simulate,
     true_bias_at,
 )
-from tests.helpers.sim_cases import START, gappy_drift_set
+from tests.helpers.sim_cases import START, TEMPERATURE_K_NT, gappy_drift_set, temperature_day
 
-K_T = np.array([5.0, -5.0, 5.0])
+K_T = np.array(TEMPERATURE_K_NT)
 FLOOR_NT = 5.0
 
 
 @cache
 def _temperature_day(time_shift_s: float = 0.0) -> Simulation:
-    return simulate(
-        SimulationSpec(
-            start_unix=START,
-            hours=24.0,
-            step_s=10.0,
-            temperature_amplitude_K=12.0,
-            temperature_coeff_nT_per_K=tuple(K_T),
-            time_shift_s=time_shift_s,
-            seed=7,
-        )
-    )
+    return temperature_day(time_shift_s)
 
 
 CASES = [
