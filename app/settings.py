@@ -48,6 +48,13 @@ class Settings(BaseSettings):
     # per-key rate limits ("limits" notation, e.g. "120/minute"; empty: no limit)
     upload_rate_limit: str = Field("120/minute", description="pass uploads per key")
     estimation_rate_limit: str = Field("30/minute", description="estimation requests per key")
+    db_ping_idle_s: float = Field(
+        1.0,
+        ge=0,
+        le=3600,
+        description="PostgreSQL: a pooled connection idle longer than this (seconds) is pinged "
+        "before use and replaced when the server dropped it (0: ping at every use)",
+    )
     auth_cache_s: float = Field(
         0.0,
         ge=0,

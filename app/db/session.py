@@ -18,12 +18,14 @@ writes.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Any
+from typing import Any, cast
 
 from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import make_url
+from sqlalchemy.exc import DisconnectionError
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.settings import Settings
@@ -38,11 +40,20 @@ class DeferredWriteError(RuntimeError):
     """A write after a read in a transaction that did not start with ``BEGIN IMMEDIATE``."""
 
 
-def make_engine(url: str, *, strict_writes: bool | None = None, **kwargs: Any) -> Engine:
+def make_engine(
+    url: str,
+    *,
+    strict_writes: bool | None = None,
+    ping_idle_s: float | None = None,
+    **kwargs: Any,
+) -> Engine:
     """An engine for ``url`` (``sqlite:///path`` or ``postgresql+psycopg://...``).
 
     ``strict_writes`` (SQLite): raise :class:`DeferredWriteError` on a write after a read in a
     deferred transaction; None: the ``MAGBIAS_SQLITE_STRICT_WRITES`` setting of the environment.
+    ``ping_idle_s`` (PostgreSQL): a pooled connection that has been idle in the pool longer
+    than this is pinged before it is handed out, and replaced when the server has dropped it
+    (None: :data:`PING_IDLE_S`; 0: ping at every checkout, like ``pool_pre_ping``).
     """
     u = make_url(url)
     if u.get_backend_name() == "sqlite":
@@ -53,15 +64,52 @@ def make_engine(url: str, *, strict_writes: bool | None = None, **kwargs: Any) -
         engine = create_engine(u, connect_args=connect_args, **kwargs)
         _configure_sqlite(engine, strict_writes=strict_writes)
         return engine
-    kwargs.setdefault("pool_pre_ping", True)
     connect_args = {"connect_timeout": 5}
     connect_args.update(kwargs.pop("connect_args", {}))
-    return create_engine(u, connect_args=connect_args, **kwargs)
+    engine = create_engine(u, connect_args=connect_args, **kwargs)
+    if not kwargs.get("pool_pre_ping"):
+        _ping_when_idle(engine, PING_IDLE_S if ping_idle_s is None else ping_idle_s)
+    return engine
 
 
 def engine_for(settings: Settings) -> Engine:
-    """The engine of ``MAGBIAS_DATABASE_URL``, with the settings' SQLite write guard."""
-    return make_engine(settings.database_url, strict_writes=settings.sqlite_strict_writes)
+    """The engine of ``MAGBIAS_DATABASE_URL``, with the settings' SQLite write guard and
+    PostgreSQL idle ping."""
+    return make_engine(
+        settings.database_url,
+        strict_writes=settings.sqlite_strict_writes,
+        ping_idle_s=settings.db_ping_idle_s,
+    )
+
+
+#: seconds a pooled PostgreSQL connection may sit idle and still be handed out unchecked
+PING_IDLE_S = 1.0
+_RETURNED = "magbias_returned_monotonic"
+
+
+def _ping_when_idle(engine: Engine, idle_s: float) -> None:
+    """Ping (the dialect's ``SELECT 1``) a pooled connection at checkout only when it has
+    been idle longer than ``idle_s``; a dropped one raises ``DisconnectionError``, on which
+    the pool discards it and connects anew. A connection that went back to the pool a moment
+    ago (every request of a busy server) is handed out without the extra round trip that
+    ``pool_pre_ping`` costs at every checkout."""
+
+    @event.listens_for(engine, "connect")
+    @event.listens_for(engine, "checkin")
+    def _mark(_dbapi_conn: Any, record: Any) -> None:
+        if record is not None:
+            record.info[_RETURNED] = time.monotonic()
+
+    @event.listens_for(engine, "checkout")
+    def _check(dbapi_conn: Any, record: Any, _proxy: Any) -> None:
+        if time.monotonic() - record.info.get(_RETURNED, 0.0) <= idle_s:
+            return
+        try:
+            engine.dialect.do_ping(dbapi_conn)
+        except Exception as exc:
+            if engine.dialect.is_disconnect(cast(Any, exc), dbapi_conn, None):
+                raise DisconnectionError(f"pooled connection dropped: {exc}") from exc
+            raise
 
 
 def _configure_sqlite(engine: Engine, *, strict_writes: bool) -> None:
