@@ -16,7 +16,7 @@ from app.api.audit_hook import AuditMiddleware
 from app.api.caching import RENDERED_CACHE_BYTES, RenderedCache
 from app.api.deps import install_auth_first
 from app.api.middleware import RequestContextMiddleware
-from app.api.router import API_PREFIX, OPENAPI_TAGS, api_router, root_router
+from app.api.router import API_PREFIX, API_ROUTERS, OPENAPI_TAGS, metrics_router, root_router
 from app.db.migrate import head_revision
 from app.db.session import engine_for, make_sessionmaker
 from app.services.upload_memory import UploadMemoryBudget, default_budget_bytes
@@ -90,7 +90,9 @@ def create_app(
     app.add_middleware(AuditMiddleware)  # inside the request context: reads its request id
     app.add_middleware(RequestContextMiddleware)
     app.include_router(root_router)
-    app.include_router(api_router, prefix=API_PREFIX)
+    app.include_router(metrics_router)
+    for api_router in API_ROUTERS:
+        app.include_router(api_router, prefix=API_PREFIX)
     install_ui(app)
     install_auth_first(app)
     return app

@@ -214,7 +214,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--database-url", default=None, help="PostgreSQL base URL (default SQLite)")
     ap.add_argument("--rounds", type=int, default=7)
-    ap.add_argument("--batch", type=int, default=100, help="requests per batch")
+    ap.add_argument(
+        "--batch", type=int, default=300, help="requests per batch (CPU is read in 10 ms ticks)"
+    )
     ap.add_argument("--spacecraft", type=int, default=100)
     ap.add_argument("--days", type=int, default=365)
     ap.add_argument("--load-seconds", type=float, default=5.0)

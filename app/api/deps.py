@@ -3,8 +3,8 @@ and role checks (admin ⊃ operator ⊃ viewer)."""
 
 from __future__ import annotations
 
-from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
-from contextlib import asynccontextmanager, contextmanager
+from collections.abc import AsyncIterator, Awaitable, Callable
+from contextlib import asynccontextmanager
 from typing import Annotated
 
 from fastapi import Depends, FastAPI, Query, Request
@@ -76,17 +76,6 @@ async def get_open_session(request: Request) -> AsyncIterator[Session]:
     when the endpoint raised."""
     async with _request_session(request) as session:
         yield session
-
-
-@contextmanager
-def release_after(session: Session) -> Iterator[None]:
-    """Close the request's session when the block ends, in the endpoint's own thread: the
-    connection goes back to the pool there, and the request does not need another thread
-    hop to close it afterwards (for read-only endpoints; the session may be used again)."""
-    try:
-        yield
-    finally:
-        session.close()
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
@@ -206,6 +195,41 @@ async def get_session(request: Request, _: CurrentPrincipal) -> AsyncIterator[Se
 
 
 SessionDep = Annotated[Session, Depends(get_session)]
+
+
+class CallerInThread:
+    """The caller of a read endpoint, authenticated in the endpoint's own thread
+    (:meth:`check`) together with its query: the polled endpoints (current bias, history)
+    then take one thread hop per request instead of two (one for the key, one for the
+    estimates). The same checks as :data:`Viewer` + :data:`SessionDep`, in the same order:
+    the key (401), the role (403), the path's spacecraft scope (404), then the query."""
+
+    def __init__(self, request: Request, key: str | None, role: str) -> None:
+        self.request, self.key, self.role = request, key, role
+
+    def check(self) -> Principal:
+        """The caller (ServiceError when not allowed); blocking: call it in the thread."""
+        request = self.request
+        found = getattr(request.state, "principal", None)
+        if not isinstance(found, Principal):
+            cache: KeyCache = request.app.state.key_cache
+            found = authenticate_request(get_sessionmaker(request), self.key, cache)
+            request.state.principal = found
+        require(found, self.role)
+        scopes.check_path(found, request.path_params)
+        return found
+
+
+async def _viewer_in_thread(
+    request: Request,
+    creds: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+) -> CallerInThread:
+    return CallerInThread(request, creds.credentials if creds else None, "viewer")
+
+
+_viewer_in_thread.magbias_role = "viewer"  # type: ignore[attr-defined]
+#: a viewer checked by the endpoint itself (``caller.check()`` first thing in its thread)
+ViewerInThread = Annotated[CallerInThread, Depends(_viewer_in_thread)]
 
 Viewer = Annotated[Principal, Depends(require_role("viewer"))]
 Operator = Annotated[Principal, Depends(require_role("operator"))]

@@ -1,4 +1,4 @@
-"""Every router of the HTTP API, collected: ``api_router`` is served under ``API_PREFIX``, and
+"""Every router of the HTTP API, collected: ``API_ROUTERS`` are served under ``API_PREFIX``, and
 ``root_router`` serves the operations endpoints (/healthz, /readyz, /metrics) at / as well."""
 
 from __future__ import annotations
@@ -65,9 +65,11 @@ OPENAPI_TAGS = [
     for name in dict.fromkeys(str(t) for m in (*_DOCUMENTED, hapi) for t in m.router.tags)
 ]
 
-api_router = APIRouter(lifespan=_database_metrics)
-for _module in (*_FIRST, *(m for m in _DOCUMENTED if m not in _FIRST)):
-    api_router.include_router(_module.router)
+#: the routers served under ``API_PREFIX``, each included by the app itself: one level of
+#: inclusion, so a request is matched against their routes without another router between
+API_ROUTERS = tuple(m.router for m in (*_FIRST, *(m for m in _DOCUMENTED if m not in _FIRST)))
+#: no routes: while the app runs, /metrics reads the job and alert figures from its database
+metrics_router = APIRouter(lifespan=_database_metrics)
 
 root_router = APIRouter()
 root_router.include_router(health.router, include_in_schema=False)

@@ -7,6 +7,7 @@ from typing import Annotated, Any, Literal
 from urllib.parse import urlencode
 
 from fastapi import APIRouter, Query, Request, Response
+from sqlalchemy.orm import Session
 
 from app.api.caching import (
     conditional,
@@ -15,7 +16,7 @@ from app.api.caching import (
     model_ordered,
     rendered_cache,
 )
-from app.api.deps import SessionDep, Viewer, release_after
+from app.api.deps import SessionFactoryDep, ViewerInThread
 from app.api.params import parse_time
 from app.api.problems import problem_responses
 from app.api.schemas import CurrentBias, HistoryRow
@@ -51,8 +52,11 @@ _HISTORY_CSV = (
         **problem_responses(401, 404),
     },
 )
-def current_bias(spacecraft_id: Id, request: Request, session: SessionDep, _: Viewer) -> Response:
-    with release_after(session):
+def current_bias(
+    spacecraft_id: Id, request: Request, factory: SessionFactoryDep, caller: ViewerInThread
+) -> Response:
+    caller.check()
+    with factory() as session:
         doc, version = svc.current_bias_versioned(session, spacecraft_id)
     return conditional(
         request,
@@ -100,8 +104,8 @@ def _cursor(value: str | None) -> tuple[float, int] | None:
 def bias_history(
     spacecraft_id: Id,
     request: Request,
-    session: SessionDep,
-    _: Viewer,
+    factory: SessionFactoryDep,
+    caller: ViewerInThread,
     from_: Annotated[str | None, Query(alias="from", description="ISO 8601 or Unix s")] = None,
     to: Annotated[str | None, Query(description="ISO 8601 or Unix seconds")] = None,
     method: Annotated[
@@ -116,15 +120,35 @@ def bias_history(
         str | None, Query(description="the next page: the cursor of the `Link: rel=next`")
     ] = None,
 ) -> Response:
+    caller.check()
     t0, t1 = parse_time(from_, "from"), parse_time(to, "to")
     cursor = _cursor(after)
     accept = request.headers.get("accept", "")
     csv_out = format == "csv" or (format is None and "text/csv" in accept)
-    version = svc.history_version(session, spacecraft_id, from_unix=t0, to_unix=t1, method=method)
-    tag = entity_tag("history", spacecraft_id, csv_out, t0, t1, method, cursor, limit, version)
+    page: dict[str, Any] = {"from_unix": t0, "to_unix": t1, "method": method, "after": cursor}
+    with factory() as session:
+        return _history_response(request, session, spacecraft_id, csv_out, page, limit)
+
+
+def _history_response(
+    request: Request,
+    session: Session,
+    spacecraft_id: int,
+    csv_out: bool,
+    page: dict[str, Any],
+    limit: int | None,
+) -> Response:
+    """The history answer (JSON or CSV, a page of ``limit`` rows), rendered once per tag."""
+    version = svc.history_version(
+        session,
+        spacecraft_id,
+        from_unix=page["from_unix"],
+        to_unix=page["to_unix"],
+        method=page["method"],
+    )
+    tag = entity_tag("history", spacecraft_id, csv_out, *page.values(), limit, version)
 
     def body() -> tuple[bytes, tuple[float, int] | None]:
-        page: dict[str, Any] = {"from_unix": t0, "to_unix": t1, "method": method, "after": cursor}
         if not csv_out:
             return svc.history_json(session, spacecraft_id, **page, limit=limit)
         rows = svc.history(
@@ -148,5 +172,4 @@ def bias_history(
             resp.headers["Link"] = f'<{request.url.path}?{urlencode(query)}>; rel="next"'
         return resp
 
-    with release_after(session):
-        return conditional(request, tag, render)
+    return conditional(request, tag, render)
