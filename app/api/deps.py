@@ -37,14 +37,22 @@ _bearer = HTTPBearer(
 )
 
 
-def get_settings(request: Request) -> Settings:
-    settings: Settings = request.app.state.settings
-    return settings
+# Dependencies that do no I/O are ``async def``: FastAPI runs a plain ``def`` dependency in
+# the thread pool, a thread hop per request for reading an attribute.
 
 
 def get_sessionmaker(request: Request) -> sessionmaker[Session]:
     factory: sessionmaker[Session] = request.app.state.sessionmaker
     return factory
+
+
+async def _settings_dep(request: Request) -> Settings:
+    settings: Settings = request.app.state.settings
+    return settings
+
+
+async def _sessionmaker_dep(request: Request) -> sessionmaker[Session]:
+    return get_sessionmaker(request)
 
 
 _READ_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
@@ -78,8 +86,8 @@ async def get_open_session(request: Request) -> AsyncIterator[Session]:
         yield session
 
 
-SettingsDep = Annotated[Settings, Depends(get_settings)]
-SessionFactoryDep = Annotated[sessionmaker[Session], Depends(get_sessionmaker)]
+SettingsDep = Annotated[Settings, Depends(_settings_dep)]
+SessionFactoryDep = Annotated[sessionmaker[Session], Depends(_sessionmaker_dep)]
 #: a session without a caller (readiness)
 OpenSessionDep = Annotated[Session, Depends(get_open_session)]
 
@@ -242,13 +250,16 @@ MAX_PAGE = 1000
 class Page:
     """``limit`` (default 100, max 1000) and ``offset`` query parameters."""
 
-    def __init__(
-        self,
-        limit: Annotated[int, Query(ge=1, le=MAX_PAGE, description="page size")] = 100,
-        offset: Annotated[int, Query(ge=0, le=MAX_ID, description="rows to skip")] = 0,
-    ) -> None:
+    def __init__(self, limit: int = 100, offset: int = 0) -> None:
         self.limit = limit
         self.offset = offset
 
 
-PageDep = Annotated[Page, Depends()]
+async def _page(
+    limit: Annotated[int, Query(ge=1, le=MAX_PAGE, description="page size")] = 100,
+    offset: Annotated[int, Query(ge=0, le=MAX_ID, description="rows to skip")] = 0,
+) -> Page:
+    return Page(limit, offset)
+
+
+PageDep = Annotated[Page, Depends(_page)]

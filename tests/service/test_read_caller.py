@@ -5,10 +5,13 @@ audit and access logs; one database connection at a time per request."""
 
 from __future__ import annotations
 
+import inspect
 import logging
 
 import pytest
-from fastapi import FastAPI
+from fastapi import APIRouter, FastAPI
+from fastapi.dependencies.models import Dependant
+from fastapi.routing import APIRoute
 from fastapi.testclient import TestClient
 from sqlalchemy import event
 
@@ -89,3 +92,36 @@ def test_viewer_reads_and_unknown_spacecraft_404(
     )
     assert again.status_code == 304
     problem_of(client.get(f"{API}/spacecraft/{sc + 1000}{path}", headers=viewer), 404)
+
+
+def _sync_dependencies(dependant: Dependant) -> set[str]:
+    out: set[str] = set()
+    for sub in dependant.dependencies:
+        call = sub.call
+        if call is not None and not (
+            inspect.iscoroutinefunction(call)
+            or inspect.isasyncgenfunction(call)
+            or (not inspect.isroutine(call) and inspect.iscoroutinefunction(type(call).__call__))
+        ):
+            out.add(getattr(call, "__qualname__", repr(call)))
+        out |= _sync_dependencies(sub)
+    return out
+
+
+def _routes(router: APIRouter) -> list[APIRoute]:
+    out: list[APIRoute] = []
+    for r in router.routes:
+        if isinstance(r, APIRoute):
+            out.append(r)
+        elif hasattr(r, "original_router"):  # an included router
+            out += _routes(r.original_router)
+    return out
+
+
+def test_dependencies_without_io_do_not_take_a_thread(app: FastAPI) -> None:
+    """FastAPI runs a plain ``def`` dependency in the thread pool (a thread hop per request):
+    only the dashboard's session lookup (a database read) is one."""
+    found: set[str] = set()
+    for route in _routes(app.router):
+        found |= _sync_dependencies(route.dependant)
+    assert found == {"_user"}
