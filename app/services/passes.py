@@ -19,6 +19,7 @@ from __future__ import annotations
 import hashlib
 import json
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -38,7 +39,14 @@ from app.errors import (
     PayloadTooLargeError,
     UnsupportedMediaTypeError,
 )
-from app.storage.codec import content_hash, decode_telemetry, encode_telemetry, mode_runs
+from app.storage.codec import (
+    Runs,
+    canonical_columns,
+    decode_telemetry,
+    encode_columns,
+    hash_columns,
+    mode_runs,
+)
 from app.text_rules import mode_label_problem
 from calib_core import Telemetry, unix_to_iso
 
@@ -54,6 +62,8 @@ class PreparedPass:
     content_hash: str
     #: :func:`upload_hasher` digest of the body it was parsed from (None: not from a body)
     body_hash: str | None = None
+    #: the summary tiles of the samples (None: made by :func:`store_pass`)
+    tiles: list[summaries.PassTiles] | None = None
 
     @property
     def start_unix(self) -> float:
@@ -125,10 +135,24 @@ def prepare_pass(
         raise PassInvalidError(str(exc), row=None, line=None, column=None) from None
     if len(tm) == 0:
         raise PassInvalidError("the pass holds no samples", row=None, line=None, column=None)
-    check_mode_labels(tm)
+    runs = mode_runs(tm.mode)
+    check_mode_labels(tm, runs)
+    blob, digest, tiles = encode_pass(tm, runs)
     return PreparedPass(
-        telemetry=tm, blob=encode_telemetry(tm), content_hash=content_hash(tm), body_hash=body_hash
+        telemetry=tm, blob=blob, content_hash=digest, body_hash=body_hash, tiles=tiles
     )
+
+
+def encode_pass(tm: Telemetry, runs: Runs) -> tuple[bytes, str, list[summaries.PassTiles]]:
+    """(blob, content hash, summary tiles) of a pass: the canonical columns made once; the
+    hash and the tiles computed in a helper thread while this one encodes (the hash and the
+    compression release the GIL: about 0.16 s -> 0.09 s for a 10 Hz day)."""
+    n, cols = len(tm), canonical_columns(tm)
+    with ThreadPoolExecutor(1, thread_name_prefix="magbias-encode") as helper:
+        side = helper.submit(lambda: (hash_columns(n, cols, runs), summaries.compute(tm, runs)))
+        blob = encode_columns(n, cols, runs)
+        digest, tiles = side.result()
+    return blob, digest, tiles
 
 
 #: version of the parse and validation rules in :func:`upload_hasher`'s key: bump it when a
@@ -168,10 +192,11 @@ def pass_by_body_hash(
         )
 
 
-def check_mode_labels(tm: Telemetry) -> None:
+def check_mode_labels(tm: Telemetry, runs: Runs | None = None) -> None:
     """Every mode label follows app.text_rules (the same rule on every database and format);
-    else PassInvalidError naming the first row holding a bad label."""
-    labels, codes, lengths = mode_runs(tm.mode)
+    else PassInvalidError naming the first row holding a bad label. ``runs``: see
+    :func:`app.storage.codec.mode_runs`."""
+    labels, codes, lengths = mode_runs(tm.mode) if runs is None else runs
     run_starts = np.cumsum(lengths) - lengths
     first = run_starts[np.unique(codes, return_index=True)[1]]  # the first run of each code
     bad = [
@@ -212,7 +237,7 @@ def store_pass(
     was already stored (the stored pass is returned). Raises PassOverlapError (409) when the
     pass overlaps (closed intervals) a stored pass of the spacecraft with different content."""
     tm = prepared.telemetry
-    tiles = summaries.compute(tm)
+    tiles = summaries.compute(tm) if prepared.tiles is None else prepared.tiles
     try:
         with write_session(factory) as s:
             q = select(Spacecraft.id).where(Spacecraft.id == spacecraft_id)

@@ -27,7 +27,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from app.db.models import Pass, PassData
 from app.db.session import write_session
 from app.db.summary_models import PassSummary
-from app.storage.codec import decode_telemetry, mode_runs
+from app.storage.codec import Runs, decode_telemetry, mode_runs
 from calib_core import FloatArray, Telemetry
 
 #: tile widths, seconds (finest first)
@@ -122,12 +122,12 @@ def _in_time_order(tiles: Tiles) -> Tiles:
 CHUNK_SAMPLES = 131_072
 
 
-def compute(tm: Telemetry) -> list[PassTiles]:
+def compute(tm: Telemetry, runs: Runs | None = None) -> list[PassTiles]:
     """The tiles of a pass at every width of :data:`LEVELS_S` (empty tiles when no sample
     has a finite field). The samples are reduced in chunks; a tile split between two chunks
-    is merged again."""
+    is merged again. ``runs``: ``mode_runs(tm.mode)`` when the caller has it."""
     with_ob = tm.onboard_bias_nT is not None
-    labels, run_codes, lengths = mode_runs(tm.mode)
+    labels, run_codes, lengths = mode_runs(tm.mode) if runs is None else runs
     code = np.repeat(run_codes.astype(np.int32), lengths)
     n_modes = len(labels)
     parts = []

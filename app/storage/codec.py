@@ -60,10 +60,14 @@ from calib_core import (
 
 __all__ = [
     "FORMAT_VERSION",
+    "Runs",
+    "canonical_columns",
     "content_hash",
     "decode_telemetry",
     "describe_blob",
+    "encode_columns",
     "encode_telemetry",
+    "hash_columns",
     "mode_runs",
 ]
 
@@ -134,7 +138,11 @@ def _telemetry(cols: dict[str, NDArray[Any]], n: int) -> Telemetry:
     )
 
 
-def mode_runs(mode: NDArray[np.str_]) -> tuple[list[str], NDArray[np.int64], NDArray[np.int64]]:
+#: :func:`mode_runs` of a mode column (passed on by a caller that has made it already)
+Runs = tuple[list[str], NDArray[np.int64], NDArray[np.int64]]
+
+
+def mode_runs(mode: NDArray[np.str_]) -> Runs:
     """Run-length form of mode labels: (labels in first-appearance order, label code of each
     run, length of each run). ``np.repeat(np.array(labels)[codes], lengths)`` restores them."""
     n = mode.shape[0]
@@ -266,8 +274,8 @@ def _decode_float(
 # mode and mtq
 
 
-def _encode_mode(mode: NDArray[np.str_]) -> tuple[int, bytes]:
-    labels, codes, lengths = mode_runs(mode)
+def _encode_mode(mode: NDArray[np.str_], runs: Runs | None = None) -> tuple[int, bytes]:
+    labels, codes, lengths = mode_runs(mode) if runs is None else runs
     parts = [struct.pack("<I", len(labels))]
     for s in labels:
         b = s.encode("utf-8")
@@ -311,8 +319,18 @@ def _decode_mode(raw: bytes, n: int, width: int) -> NDArray[np.str_]:
 
 def encode_telemetry(tm: Telemetry) -> bytes:
     """Compressed columnar blob of ``tm`` (format in the module docstring)."""
-    n = len(tm)
-    cols = _columns(tm)
+    return encode_columns(len(tm), canonical_columns(tm))
+
+
+def canonical_columns(tm: Telemetry) -> dict[str, NDArray[Any]]:
+    """The present columns of ``tm`` by pass-format name, in canonical order, contiguous:
+    what :func:`encode_columns` and :func:`hash_columns` read (make them once for both)."""
+    return _columns(tm)
+
+
+def encode_columns(n: int, cols: dict[str, NDArray[Any]], runs: Runs | None = None) -> bytes:
+    """:func:`encode_telemetry` of the :func:`canonical_columns` of a pass of ``n`` rows
+    (``runs``: the mode runs, made here when None)."""
     cctx = zstandard.ZstdCompressor(level=_ZSTD_LEVEL, write_checksum=True)
     directory: list[bytes] = []
     payloads: list[bytes] = []
@@ -321,7 +339,7 @@ def encode_telemetry(tm: Telemetry) -> bytes:
         codec, k, order, planes, aux = 0, 0, 0, 0, 0
         if name == "mode":
             codec = _MODE_RLE
-            aux, raw = _encode_mode(a)
+            aux, raw = _encode_mode(a, runs)
         elif name == "mtq":
             codec = _BOOL
             raw = np.packbits(a.astype(np.bool_)).tobytes()
@@ -436,12 +454,18 @@ def content_hash(tm: Telemetry) -> str:
     count, then per present column in ``ALL_COLUMNS`` order its name, float64 little-endian
     bytes (floats), one byte per row (``mtq``) or the mode runs (UTF-8 label, run length).
     Independent of the upload format and of the numpy string width."""
+    return hash_columns(len(tm), canonical_columns(tm))
+
+
+def hash_columns(n: int, cols: dict[str, NDArray[Any]], runs: Runs | None = None) -> str:
+    """:func:`content_hash` of the :func:`canonical_columns` of a pass of ``n`` rows. The
+    column bytes are hashed without the GIL: this can run beside :func:`encode_columns`."""
     h = hashlib.sha256()
-    h.update(b"magbias.samples.v1\0" + struct.pack("<Q", len(tm)))
-    for name, a in _columns(tm).items():
+    h.update(b"magbias.samples.v1\0" + struct.pack("<Q", n))
+    for name, a in cols.items():
         h.update(name.encode("ascii") + b"\0")
         if name == "mode":
-            labels, codes, lengths = mode_runs(a)
+            labels, codes, lengths = mode_runs(a) if runs is None else runs
             h.update(struct.pack("<Q", codes.size))
             for c, ln in zip(codes.tolist(), lengths.tolist(), strict=True):
                 b = labels[c].encode("utf-8")

@@ -251,3 +251,30 @@ def test_housekeeping_columns_round_trip_and_version_1_still_loads() -> None:
     assert v2[4] == 2
     v1 = v2[:4] + bytes([1]) + v2[5:]  # the layout is unchanged for passes without hk_*
     assert decode_telemetry(v1).equals(plain)
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+@pytest.mark.parametrize("full", [True, False])
+def test_encode_pass_gives_what_each_step_gives_alone(seed: int, full: bool) -> None:
+    """The upload's encoding (columns and mode runs made once, hash and tiles in a helper
+    thread beside the encoding) is byte for byte the separate steps' result."""
+    from app.services import summaries
+    from app.services.passes import encode_pass
+    from app.storage.codec import mode_runs
+
+    rng = np.random.default_rng(seed)
+    tm = _telemetry(rng, 5000, full=full)
+    tm.b_nT = rng.normal(0, 3e4, (5000, 3)).round(3)  # finite, as every stored pass
+    tm.b_nT[::97, 1] = np.nan  # gaps in one axis
+    if full:
+        tm.hk = {"hk_bus_V": _any_floats(rng, 5000)}
+        tm.onboard_bias_nT = rng.normal(0, 100, (5000, 3)).round(2)
+    blob, digest, tiles = encode_pass(tm, mode_runs(tm.mode))
+    assert blob == encode_telemetry(tm)
+    assert digest == content_hash(tm)
+    alone = summaries.compute(tm)
+    assert len(tiles) == len(alone) == len(summaries.LEVELS_S)
+    for a, b in zip(tiles, alone, strict=True):
+        assert (a.level_s, a.modes, a.onboard_included) == (b.level_s, b.modes, b.onboard_included)
+        assert a.tiles.tobytes() == b.tiles.tobytes()
+    assert decode_telemetry(blob).equals(tm)
