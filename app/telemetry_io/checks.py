@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -401,13 +402,22 @@ def _quaternion_rule(
     return normalised
 
 
-def first_cell_error(converters: Sequence[Callable[[], None]]) -> None:
-    """Run column converters; raise the row-major first CellError among them."""
-    errors: list[tuple[int, int, CellError]] = []
-    for j, conv in enumerate(converters):
+def first_cell_error(converters: Sequence[Callable[[], None]], threads: int = 1) -> None:
+    """Run column converters (in up to ``threads`` threads, each converter on its own
+    column); raise the row-major first CellError among them."""
+
+    def attempt(j: int) -> tuple[int, int, CellError] | None:
         try:
-            conv()
+            converters[j]()
         except CellError as e:
-            errors.append((e.index, j, e.with_traceback(None)))  # frames hold columns
+            return (e.index, j, e.with_traceback(None))  # frames hold columns
+        return None
+
+    if threads > 1 and len(converters) > 1:
+        with ThreadPoolExecutor(threads, thread_name_prefix="magbias-columns") as pool:
+            outcomes = list(pool.map(attempt, range(len(converters))))
+    else:
+        outcomes = [attempt(j) for j in range(len(converters))]
+    errors = [e for e in outcomes if e is not None]
     if errors:
         raise min(errors, key=lambda e: (e[0], e[1]))[2]

@@ -26,6 +26,10 @@ from .errors import CellError, PassValidationError
 class ColumnSource(ABC):
     """One format's decoded columns, converted one at a time by name."""
 
+    #: converters run side by side in this many threads (a source whose decoding releases
+    #: the GIL, e.g. Parquet's reader; each converter reads only its own column)
+    threads: int = 1
+
     @abstractmethod
     def time(self) -> NDArray[np.float64]:
         """The ``time`` column as float64 Unix seconds (raises CellError)."""
@@ -64,8 +68,12 @@ def convert_columns(names: Sequence[str], source: ColumnSource, opts: Options, n
 
         return run
 
+    threads = source.threads
+    if threads > 1:  # the group arrays made before the converters run side by side
+        for name in names:
+            stack_for(name, n, stacks)
     try:
-        first_cell_error([conv(name) for name in names])
+        first_cell_error([conv(name) for name in names], threads)
         return build(cols, modes[0], opts, n)
     except CellError as e:
         raise PassValidationError(e.message, row=e.index + 1, column=e.column) from None

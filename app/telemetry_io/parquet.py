@@ -87,7 +87,10 @@ def _check_rows(name: str, rows: int, declared: int, at_most: bool = False) -> N
 
 
 class _Table(ColumnSource):
-    """The columns of a Parquet file, each read when it is converted (and freed after)."""
+    """The columns of a Parquet file, each read when it is converted (and freed after); two
+    at a time (Arrow decodes without the GIL while the other thread parses the times)."""
+
+    threads = 2
 
     def __init__(self, body: bytes, pf: pq.ParquetFile, opts: Options) -> None:
         self.body = body

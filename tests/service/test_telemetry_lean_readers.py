@@ -139,3 +139,32 @@ def test_group_columns_filled_in_place_are_stacked_without_a_copy() -> None:
     swapped = stacked({"bx": cols["by"], "by": cols["bx"], "bz": cols["bz"]}, ("bx", "by", "bz"))
     assert swapped is not b and swapped[:, 0].tolist() == [10, 11, 12, 13]
     assert stack_for("temperature", 4, stacks) is None
+
+
+@pytest.mark.parametrize("repeat", range(3))
+def test_parquet_columns_read_side_by_side_report_the_row_major_first_problem(
+    repeat: int,
+) -> None:
+    """The Parquet columns are converted two at a time: the problem reported is still the
+    first in row order (then column order), whichever thread finished first."""
+    n = 5000
+    cols = _columns(n)
+    table = {k: pa.array(v) for k, v in cols.items()}
+    by = cols["by"].copy()
+    by[4000] = np.nan  # row 4001
+    times = [f"2026-03-20T00:00:{i * 0.01:06.3f}Z" for i in range(n)]
+    bad = 2500 + repeat
+    times[bad] = "not a time"  # the earliest problem, in the slowest column
+    table.update(by=pa.array(by), time=pa.array(times))
+    body = io.BytesIO()
+    pq.write_table(pa.table(table), body)
+    with pytest.raises(PassValidationError) as err:
+        parse_pass(body.getvalue(), "application/vnd.apache.parquet")
+    assert (err.value.row, err.value.column) == (bad + 1, "time")
+    bx = pa.array([None if i == 10 + repeat else v for i, v in enumerate(cols["bx"])])
+    table.update(bx=bx)  # now an earlier problem in a fast column
+    body = io.BytesIO()
+    pq.write_table(pa.table(table), body)
+    with pytest.raises(PassValidationError) as err:
+        parse_pass(body.getvalue(), "application/vnd.apache.parquet")
+    assert (err.value.row, err.value.column) == (11 + repeat, "bx")
