@@ -110,10 +110,10 @@ class _Reduced:
 
 def _reduce(ctx: Context) -> _Reduced:
     """Blocks of the usable samples with attitude and their means; the reference field, its
-    rotation and the ring-current axis at the block rate (:meth:`Context.block_reference`)."""
+    rotation and the ring-current axis at the block rate (:meth:`Context.companion_reference`)."""
     ac = ctx.config.attitude_ls
     blocks = ctx.companion_blocks(ac.max_rate_Hz, attitude=True)
-    ref = ctx.block_reference(blocks, attitude=True)
+    ref = ctx.companion_reference(blocks, attitude=True)
     if not bool(np.all(ref.ok)):  # a reference that is not finite: leave those blocks out
         keep = ref.ok
         blocks, ref = blocks.take(keep, ctx.t), ref.take(keep)

@@ -18,6 +18,7 @@ the contexts :meth:`Context.with_config` makes, so ``poly_degree: "auto"`` reduc
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Callable, Sequence
 from functools import cached_property
@@ -362,6 +363,19 @@ class Context:
             return make_blocks(self.t, self.tm.mode, candidate, max_rate_Hz)
 
         return self.memo(("blocks", float(max_rate_Hz), attitude), build)
+
+    def companion_reference(self, blocks: Blocks, attitude: bool) -> BlockReference:
+        """:meth:`block_reference` of a block plan, once per plan (:meth:`for_blocks`). Without
+        ``attitude``, the reference with attitude of the same plan serves when one was made
+        (its ECI field and |B|^2 are the same numbers: ``estimate_all`` runs ``attitude_ls``
+        before ``twostep``)."""
+        if not attitude:
+            held = self._memo.get(("for_blocks", id(blocks), "reference:attitude"))
+            if held is not None and held[0] is blocks:
+                full: BlockReference = held[1]
+                return dataclasses.replace(full, rows=None, b_body_nT=None)
+        name = "reference:attitude" if attitude else "reference"
+        return self.for_blocks(blocks, name, lambda: self.block_reference(blocks, attitude))
 
     def block_reference(self, blocks: Blocks, attitude: bool) -> BlockReference:
         """Block means of IGRF-14 (ECI), of its square and, with ``attitude`` (quaternions),

@@ -223,7 +223,8 @@ def estimate_all(
             futures = {m: pool.submit(_run_caught, m, contexts[m]) for m in order}
             outcomes = {m: futures[m].result() for m in runnable}
     else:
-        for m in runnable:
+        sequence = [m for m in _SEQUENTIAL if m in runnable]
+        for m in sequence + [m for m in runnable if m not in sequence]:
             say(f"running {m}")
             ctx = base.with_config(config.with_method(m))
             outcomes[m] = _run_caught(m, ctx)
@@ -245,6 +246,9 @@ def estimate_all(
 
 #: the methods by their usual run time, the longest first (the order of the threads' work)
 _LONGEST_FIRST = ("attitude_ls", "orbit_geometry", "twostep")
+#: the order of the methods one after the other: ``twostep`` after ``attitude_ls``, whose block
+#: means of the reference field it reuses (:meth:`Context.companion_reference`)
+_SEQUENTIAL = ("orbit_geometry", "attitude_ls", "twostep")
 
 
 def _run_caught(method: str, ctx: Context) -> EstimateResult | str:

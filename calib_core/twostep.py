@@ -197,10 +197,10 @@ class _Reduced:
 
 def _reduce(ctx: Context) -> _Reduced:
     """Blocks of the usable samples and their means; the reference field at the block rate
-    (:meth:`Context.block_reference`)."""
+    (:meth:`Context.companion_reference`)."""
     tc = ctx.config.twostep
     blocks = ctx.companion_blocks(tc.max_rate_Hz, attitude=False)
-    ref = ctx.block_reference(blocks, attitude=False)
+    ref = ctx.companion_reference(blocks, attitude=False)
     if not bool(np.all(ref.ok)):  # a reference that is not finite: leave those blocks out
         keep = ref.ok
         blocks, ref = blocks.take(keep, ctx.t), ref.take(keep)
