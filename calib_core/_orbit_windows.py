@@ -186,7 +186,7 @@ _GEOMETRY_STEP_S = 10.0
 
 def _rows_of(a: FloatArray, idx: NDArray[np.intp]) -> FloatArray:
     """(k, len(idx)) contiguous copy of the columns of a (n, k) at rows idx."""
-    return np.ascontiguousarray(a[idx].T)
+    return np.ascontiguousarray(np.take(a, idx, axis=0).T)  # take: faster than a[idx]
 
 
 class _MeasuredChannels:
@@ -221,13 +221,18 @@ class _MeasuredChannels:
             else:
                 F = np.moveaxis(sun_pointing_rows(r.T, v.T, sun_unit_teme(self.t[i])), 0, -1)
             T = out[5:14].reshape(3, 3, -1)
+            tmp = np.empty(idx.size)
             for j in range(3):
                 for k in range(3):
                     np.multiply(F[j, 0], R[0, k], out=T[j, k])
-                    T[j, k] += F[j, 1] * R[1, k]
-                    T[j, k] += F[j, 2] * R[2, k]
+                    for m in (1, 2):
+                        np.multiply(F[j, m], R[m, k], out=tmp)
+                        T[j, k] += tmp
             for j in range(3):
-                out[j] = T[j, 0] * b[0] + T[j, 1] * b[1] + T[j, 2] * b[2]
+                np.multiply(T[j, 0], b[0], out=out[j])
+                for m in (1, 2):
+                    np.multiply(T[j, m], b[m], out=tmp)
+                    out[j] += tmp
             out[0:3] *= speed
             out[5:14] *= speed
         out[3] = speed

@@ -227,44 +227,55 @@ def quat_to_rows_body_to_eci(q_wxyz: ArrayLike) -> FloatArray:
 
 def quat_components_body_to_eci(q_wxyz: FloatArray) -> FloatArray:
     """:func:`quat_to_rows_body_to_eci` channel-major: q (4, N) -> R (3, 3, N), each element a
-    contiguous row (for vectorised per-component arithmetic)."""
+    contiguous row (for vectorised per-component arithmetic). The same arithmetic, written
+    into the rows in place (no temporaries per element)."""
     q = np.asarray(q_wxyz, dtype=np.float64)
-    q = q / np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    n2 = q[0] * q[0]
+    for c in range(1, 4):
+        n2 += q[c] * q[c]
+    q = q / np.sqrt(n2, out=n2)
     w, x, y, z = q[0], q[1], q[2], q[3]
     xx, yy, zz = x * x, y * y, z * z
-    xy, xz, yz = x * y, x * z, y * z
-    wx, wy, wz = w * x, w * y, w * z
     out = np.empty((3, 3, q.shape[1]))
-    out[0, 0] = 1.0 - 2.0 * (yy + zz)
-    out[0, 1] = 2.0 * (xy - wz)
-    out[0, 2] = 2.0 * (xz + wy)
-    out[1, 0] = 2.0 * (xy + wz)
-    out[1, 1] = 1.0 - 2.0 * (xx + zz)
-    out[1, 2] = 2.0 * (yz - wx)
-    out[2, 0] = 2.0 * (xz - wy)
-    out[2, 1] = 2.0 * (yz + wx)
-    out[2, 2] = 1.0 - 2.0 * (xx + yy)
+    for i, (a, b) in enumerate(((yy, zz), (xx, zz), (xx, yy))):
+        d = out[i, i]
+        np.add(a, b, out=d)
+        d *= 2.0
+        np.subtract(1.0, d, out=d)  # 1 - 2 (a + b)
+    # (j, k) gets 2 (p - s), (k, j) 2 (p + s)
+    for p, s, (j, k) in ((x * y, w * z, (0, 1)), (x * z, w * y, (2, 0)), (y * z, w * x, (1, 2))):
+        np.subtract(p, s, out=out[j, k])
+        out[j, k] *= 2.0
+        np.add(p, s, out=out[k, j])
+        out[k, j] *= 2.0
     return out
 
 
 def lvlh_components(r_km: FloatArray, v_km_s: FloatArray) -> FloatArray:
-    """:func:`lvlh_rows` channel-major: r, v (3, N) -> rows (3, 3, N)."""
+    """:func:`lvlh_rows` channel-major: r, v (3, N) -> rows (3, 3, N), computed into the rows
+    in place."""
+    n = r_km.shape[1]
+    out = np.empty((3, 3, n))
+    tmp = np.empty(n)
 
-    def cross(a: FloatArray, b: FloatArray) -> FloatArray:
-        return np.stack(
-            [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-        )
+    def cross(a: FloatArray, b: FloatArray, dst: FloatArray) -> None:
+        for c, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
+            np.multiply(a[i], b[j], out=dst[c])
+            np.multiply(a[j], b[i], out=tmp)
+            dst[c] -= tmp
 
-    def unit(a: FloatArray) -> FloatArray:
-        out: FloatArray = a / np.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
-        return out
+    def minus_unit(a: FloatArray, dst: FloatArray) -> None:
+        norm = a[0] * a[0]
+        for c in (1, 2):
+            np.multiply(a[c], a[c], out=tmp)
+            norm += tmp
+        np.divide(a, np.sqrt(norm, out=norm), out=dst)
+        np.negative(dst, out=dst)
 
-    out = np.empty((3, 3, r_km.shape[1]))
-    z = out[2]
-    np.negative(unit(r_km), out=z)
-    y = out[1]
-    np.negative(unit(cross(r_km, v_km_s)), out=y)
-    out[0] = cross(y, z)
+    minus_unit(r_km, out[2])  # z = -r / |r|
+    cross(r_km, v_km_s, out[0])  # r x v, in x's rows until x is made
+    minus_unit(out[0], out[1])  # y = -unit(r x v)
+    cross(out[1], out[2], out[0])  # x = y x z
     return out
 
 
