@@ -67,16 +67,23 @@ class Blocks:
 
 
 def make_blocks(
-    t_unix: FloatArray, mode: NDArray[np.str_], candidate: BoolArray, max_rate_Hz: float
+    t_unix: FloatArray,
+    mode: NDArray[np.str_],
+    candidate: BoolArray,
+    max_rate_Hz: float,
+    mode_run: NDArray[np.int64] | None = None,
 ) -> Blocks:
-    """Plan block means of at most ``max_rate_Hz`` inside single-mode, gap-free stretches."""
+    """Plan block means of at most ``max_rate_Hz`` inside single-mode, gap-free stretches.
+
+    ``mode_run`` (N,): a number per run of a mode, equal between mode changes
+    (:attr:`calib_core.context.Context.mode_run`); made from ``mode`` when not given."""
     if not (np.isfinite(max_rate_Hz) and max_rate_Hz > 0):
         raise ValueError(f"max_rate_Hz must be a positive number, got {max_rate_Hz!r}")
     block_s = 1.0 / float(max_rate_Hz)
-    n = t_unix.size
-    change = np.zeros(n, dtype=np.int64)
-    change[1:] = mode[1:] != mode[:-1]
-    mode_run = np.cumsum(change)
+    if mode_run is None:
+        change = np.zeros(t_unix.size, dtype=np.int64)
+        change[1:] = mode[1:] != mode[:-1]
+        mode_run = np.cumsum(change)
     idx = np.flatnonzero(candidate)
     if idx.size == 0:
         empty = np.zeros(0, dtype=np.intp)

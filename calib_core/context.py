@@ -360,7 +360,7 @@ class Context:
 
         def build() -> Blocks:
             candidate = self.usable & self.attitude_known if attitude else self.usable
-            return make_blocks(self.t, self.tm.mode, candidate, max_rate_Hz)
+            return make_blocks(self.t, self.tm.mode, candidate, max_rate_Hz, self.mode_run)
 
         return self.memo(("blocks", float(max_rate_Hz), attitude), build)
 
