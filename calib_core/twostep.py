@@ -63,8 +63,11 @@ def _group_design(B: FloatArray, group: IntArray, layout: Layout, scale: FloatAr
 def _centre(a: FloatArray, group: IntArray, w: FloatArray, n_groups: int) -> FloatArray:
     """Subtract each group's weighted mean (rows of ``a``)."""
     flat = a.reshape(a.shape[0], -1)
+    vals = w[:, None] * flat
+    # per column, the rows summed in order (as np.add.at, which is slower)
     sums = np.zeros((n_groups, flat.shape[1]))
-    np.add.at(sums, group, w[:, None] * flat)
+    for c in range(flat.shape[1]):
+        sums[:, c] = np.bincount(group, weights=vals[:, c], minlength=n_groups)
     sw = np.bincount(group, weights=w, minlength=n_groups)
     means = sums / np.where(sw > 0, sw, 1.0)[:, None]
     return np.asarray((flat - means[group]).reshape(a.shape), dtype=np.float64)
@@ -117,13 +120,13 @@ def _linear_step(
 
 
 def _model(
-    x: FloatArray, data: _Data, group: IntArray, layout: Layout
+    x: FloatArray, data: _Data, group: IntArray, layout: Layout, design: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
     """f_k = |(I + D)^-1 (B_k - b_k)|^2 - (2 q H_k.d + q^2) and its Jacobian (K, p).
 
     b_k is block k's bias (its group's offset plus the drift and regressor terms). The residual
     against the target |H_k|^2 (block means; d is a unit vector) is then that of
-    ``|(I + D)^-1 (B - b)|^2 = |H + q d|^2``.
+    ``|(I + D)^-1 (B - b)|^2 = |H + q d|^2``. ``design``: :func:`bias_design` of the blocks.
     """
     B, Hd = data.B, data.Hd
     b = bias_at_blocks(x, layout, group, data.basis)
@@ -137,9 +140,7 @@ def _model(
         v = u
     f = np.einsum("ki,ki->k", u, u)
     J = np.zeros((B.shape[0], layout.p))
-    J[:, : layout.n_bias_terms] = -2.0 * np.einsum(
-        "ki,kip->kp", v, bias_design(layout, group, data.basis)
-    )
+    J[:, : layout.n_bias_terms] = -2.0 * np.einsum("ki,kip->kp", v, design)
     if layout.full:
         J[:, layout.d] = -2.0 * np.stack(
             [
@@ -264,11 +265,12 @@ def _gauss_newton(
     keep: BoolArray,
     prior: FloatArray,
     clip: float,
+    design: FloatArray,
 ) -> tuple[FloatArray, BoolArray, int, bool]:
     """Robust Gauss-Newton from ``x``: (solution, blocks kept, iterations, converged)."""
     H2, target, white_block = data.H2, data.target, data.white_block
     for iterations in range(1, _GN_MAX_ITER + 1):
-        f, J = _model(x, data, group, layout)
+        f, J = _model(x, data, group, layout, design)
         r = target - f
         s_c2 = _correlated_variance(r[keep], H2[keep], white_block[keep], layout.p)
         var = 4.0 * H2 * (s_c2 + white_block)
@@ -301,6 +303,7 @@ def _fit(data: _Data, layout: Layout, ctx: Context) -> Fit:
     B, H2, target, white_block = data.B, data.H2, data.target, data.white_block
     K = B.shape[0]
     group = layout.group_of(data.blocks.mode)
+    design = bias_design(layout, group, data.basis)  # the same at every step
     cluster = cluster_ids(data.blocks.t_unix, data.period_s)
 
     # start: equal correlated and white error; then the variance model from the residuals
@@ -311,9 +314,9 @@ def _fit(data: _Data, layout: Layout, ctx: Context) -> Fit:
     prior_scale = 1.0
     for attempt in range(2):
         x, keep, iterations, converged = _gauss_newton(
-            data, layout, group, x, keep, prior / np.sqrt(prior_scale), clip
+            data, layout, group, x, keep, prior / np.sqrt(prior_scale), clip, design
         )
-        f, J = _model(x, data, group, layout)
+        f, J = _model(x, data, group, layout, design)
         r = target - f
         s_c2 = _correlated_variance(r[keep], H2[keep], white_block[keep], layout.p)
         w = 1.0 / (4.0 * H2 * (s_c2 + white_block))
