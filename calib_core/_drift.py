@@ -89,7 +89,9 @@ def with_drift_check(
     halves: list[EstimateResult] = []
     for part in parts:
         try:
-            halves.append(run(ctx.subset(part)))
+            sub = ctx.subset(part)
+            halves.append(run(sub))
+            ctx.adopt_subset(part, sub)  # its geometry serves the next method's half too
         except (EstimationInputError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             # the check is not possible (the estimate itself stands); say why
             diag["checked"] = False

@@ -155,6 +155,15 @@ class Context:
         span = slice(int(index[0]), int(index[-1]) + 1)  # views instead of copies
         return self.memo(key, lambda: self._subset(span)).with_config(self.config)
 
+    def adopt_subset(self, index: NDArray[np.intp], sub: Context) -> None:
+        """After a method ran on ``sub`` = :meth:`subset` (index): keep what it computed (the
+        geometry of those samples) for the next method's subset of the same samples."""
+        if index.size == 0:
+            return
+        shared = self._memo.get(("subset", int(index[0]), int(index.size)))
+        if isinstance(shared, Context) and shared.tm is sub.tm:
+            shared.adopt_all(sub)
+
     def _subset(self, index: NDArray[np.intp] | slice) -> Context:
         other = Context(self.tm.select(index), self.tles, self.config, self.indices, oems=self.oems)
         other.mount = self.mount
@@ -390,9 +399,11 @@ class Context:
     def b_ref_body_nT(self) -> FloatArray:
         return matvec(self.attitude_rows, self.b_ref_eci_nT)
 
-    def b_ref_mag_at(self, idx: NDArray[np.intp]) -> FloatArray:
-        """IGRF-14 in the magnetometer frame at a subset of samples (computed directly)."""
-        eci = igrf_teme(self.r_km[idx], self.t[idx])
+    def b_ref_mag_at(self, idx: NDArray[np.intp], eci: FloatArray | None = None) -> FloatArray:
+        """IGRF-14 in the magnetometer frame at a subset of samples (computed directly; ``eci``:
+        the field in ECI at them, when already computed)."""
+        if eci is None:
+            eci = igrf_teme(self.r_km[idx], self.t[idx])
         body = matvec(self.attitude_rows_at(idx), eci)
         return np.asarray(body @ self.mount, dtype=np.float64)
 
