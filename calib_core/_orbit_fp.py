@@ -87,8 +87,10 @@ def _harmonic_part(
         idx = fit.index
         att = ctx.attitude_rows_at(idx)
         axis = matvec(att, ring_current_axis_teme(ctx.t[idx], epoch)) @ ctx.mount
-        e_body = (ctx.b_ref_mag_at(idx) @ D.T + q * axis) @ ctx.mount.T
-        T = np.matmul(ctx.nominal_rows_at(idx), np.transpose(att, (0, 2, 1)))
+        e_body = (ctx.b_ref_mag_at(idx, fit.b_ref_eci_nT) @ D.T + q * axis) @ ctx.mount.T
+        T = fit.frame_T
+        if T is None:  # the nominal attitude: T = frame rows (attitude rows transposed)
+            T = np.matmul(ctx.nominal_rows_at(idx), np.transpose(att, (0, 2, 1)))
         part = fit.parts([np.einsum("nij,nj->ni", T, e_body)])[0]
         for i, w in enumerate(windows):
             if w.harmonic is fit and w.grid_position is not None and w.grid_position.size:

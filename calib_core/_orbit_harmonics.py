@@ -90,6 +90,11 @@ class HarmonicFit:
     normal_inv: list[FloatArray]
     m_lambda: int  # harmonics in lambda used
     variance_inflation: float = 0.0
+    #: what the grid's geometry gave the fit, for its later users
+    #: (:func:`calib_core._orbit_fp.field_proportional`): T (n, 3, 3) body -> frame (None for
+    #: T = I) and IGRF-14 (n, 3), ECI, when computed for exactly these points (else None)
+    frame_T: FloatArray | None = None
+    b_ref_eci_nT: FloatArray | None = None
 
     def parts(self, fields: list[FloatArray]) -> list[FloatArray]:
         """Each field's harmonic part (divided by w) at the grid points, (n, 3) frame

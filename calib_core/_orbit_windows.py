@@ -253,6 +253,7 @@ class _Stretch:
     speed: FloatArray  # (g,) EP: |v| / mean; SP: ones
     scale: float  # the mean speed
     mu: FloatArray  # (g, 3) frame components of IGRF-14
+    b_ref_eci_nT: FloatArray  # (g, 3) IGRF-14, ECI
     #: (g, 3) harmonic parts of the measured field and of mu (zeros without harmonics)
     p_meas: FloatArray | None = None
     p_ref: FloatArray | None = None
@@ -272,6 +273,7 @@ def _stretch(ctx: Context, seg: NDArray[np.intp], run: int) -> _Stretch:
     frame_g = lvlh_rows(rg, vg) if earth else sun_pointing_rows(rg, vg, sun_unit_teme(tg))
     speed_g = np.linalg.norm(vg, axis=1) if earth else np.ones(tg.size)
     scale = float(np.mean(speed_g))
+    b_ref = igrf_teme(rg, tg)
     return _Stretch(
         seg=seg,
         t=t,
@@ -281,16 +283,18 @@ def _stretch(ctx: Context, seg: NDArray[np.intp], run: int) -> _Stretch:
         phase=orbit_phase_rad(rg, vg, tg),
         speed=speed_g / scale,
         scale=scale,
-        mu=matvec(frame_g, igrf_teme(rg, tg)),
+        mu=matvec(frame_g, b_ref),
+        b_ref_eci_nT=b_ref,
     )
 
 
-def _measured_frame(ctx: Context, idx: NDArray[np.intp], mode: str) -> FloatArray:
-    """(n, 3) T @ B_body and (n, 3, 3) T at samples (T = I for the nominal attitude)."""
+def _measured_frame(ctx: Context, idx: NDArray[np.intp], T: FloatArray | None) -> FloatArray:
+    """(n, 3) T @ B_body at samples, T (n, 3, 3) from :func:`_frame_T` (None: T = I, the
+    nominal attitude)."""
     b = ctx.b_body_nT[idx]
-    if ctx.tm.quat_wxyz is None:
+    if T is None:
         return np.asarray(b, dtype=np.float64)
-    return np.asarray(np.einsum("nij,nj->ni", _frame_T(ctx, idx, mode), b), dtype=np.float64)
+    return np.asarray(np.einsum("nij,nj->ni", T, b), dtype=np.float64)
 
 
 def _frame_T(ctx: Context, idx: NDArray[np.intp], mode: str) -> FloatArray:
@@ -315,8 +319,11 @@ def _harmonics(ctx: Context, stretches: list[_Stretch]) -> HarmonicFit | None:
     if fit is None:
         return None
     p_meas, p_ref = fit.parts(
-        [_measured_frame(ctx, idx, mode), np.concatenate([s.mu for s in stretches])]
+        [_measured_frame(ctx, idx, T), np.concatenate([s.mu for s in stretches])]
     )
+    fit.frame_T = T
+    if len(stretches) == 1:  # IGRF-14 of one call for exactly these points
+        fit.b_ref_eci_nT = stretches[0].b_ref_eci_nT
     bounds = np.cumsum([0] + [s.grid.size for s in stretches])
     for s, a, b in zip(stretches, bounds[:-1], bounds[1:], strict=True):
         s.p_meas, s.p_ref = p_meas[a:b], p_ref[a:b]
