@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -61,7 +62,8 @@ class Layout:
     terms (with ``full``); a small rotation omega (3, rad, with ``rotation``: a misaligned mounting
     or attitude, B_m = (I + D) R + omega x R + b; only in the model check of ``attitude_ls``, as a
     rotation leaves |B| unchanged); the time shift dt (with ``time_shift``, s); the
-    ring-current field q (nT, with ``external``)."""
+    ring-current field q (nT, with ``external``). The sizes and slices are computed once per
+    layout (it is immutable)."""
 
     groups: tuple[str, ...]
     full: bool
@@ -95,26 +97,26 @@ class Layout:
         """The same unknowns plus D, and omega with ``rotation`` (the model check's fit)."""
         return dataclasses.replace(self, full=True, rotation=rotation)
 
-    @property
+    @cached_property
     def n_offsets(self) -> int:
         return 3 * len(self.groups)
 
-    @property
+    @cached_property
     def drift(self) -> slice:
         """Drift terms, degree-major: (j = 1: x, y, z), (j = 2: x, y, z), ..."""
         return slice(self.n_offsets, self.n_offsets + 3 * self.degree)
 
-    @property
+    @cached_property
     def reg(self) -> slice:
         """Regressor coefficients, regressor-major: (regressor 0: x, y, z), ..."""
         return slice(self.drift.stop, self.drift.stop + 3 * self.regressors)
 
-    @property
+    @cached_property
     def n_bias_terms(self) -> int:
         """Offsets, drift and regressor terms: every parameter of b(t)."""
         return int(self.reg.stop)
 
-    @property
+    @cached_property
     def p(self) -> int:
         return (
             self.n_bias_terms
@@ -127,7 +129,7 @@ class Layout:
     def bias(self, g: int) -> slice:
         return slice(3 * g, 3 * g + 3)
 
-    @property
+    @cached_property
     def d(self) -> slice:
         return slice(self.n_bias_terms, self.n_bias_terms + 6)
 
