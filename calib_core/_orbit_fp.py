@@ -87,7 +87,7 @@ def _harmonic_part(
         idx = fit.index
         att = ctx.attitude_rows_at(idx)
         axis = matvec(att, ring_current_axis_teme(ctx.t[idx], epoch)) @ ctx.mount
-        e_body = (ctx.b_ref_mag_at(idx, fit.b_ref_eci_nT) @ D.T + q * axis) @ ctx.mount.T
+        e_body = (ctx.b_ref_mag_at(idx, fit.b_ref_eci_nT, att) @ D.T + q * axis) @ ctx.mount.T
         T = fit.frame_T
         if T is None:  # the nominal attitude: T = frame rows (attitude rows transposed)
             T = np.matmul(ctx.nominal_rows_at(idx), np.transpose(att, (0, 2, 1)))
@@ -115,8 +115,8 @@ def field_proportional(
     if not len(rows):
         return np.zeros(len(rows)), none
     idx, win = _fp_samples(windows, rows)
-    b_ref = ctx.b_ref_mag_at(idx)
     att = ctx.attitude_rows_at(idx)
+    b_ref = ctx.b_ref_mag_at(idx, rows=att)
     t = ctx.t[idx]
     epoch = 0.5 * (float(t.min()) + float(t.max()))
     axis = matvec(att, ring_current_axis_teme(t, epoch)) @ ctx.mount  # magnetometer frame

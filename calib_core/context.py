@@ -399,12 +399,15 @@ class Context:
     def b_ref_body_nT(self) -> FloatArray:
         return matvec(self.attitude_rows, self.b_ref_eci_nT)
 
-    def b_ref_mag_at(self, idx: NDArray[np.intp], eci: FloatArray | None = None) -> FloatArray:
-        """IGRF-14 in the magnetometer frame at a subset of samples (computed directly; ``eci``:
-        the field in ECI at them, when already computed)."""
+    def b_ref_mag_at(
+        self, idx: NDArray[np.intp], eci: FloatArray | None = None, rows: FloatArray | None = None
+    ) -> FloatArray:
+        """IGRF-14 in the magnetometer frame at a subset of samples (computed directly; ``eci``
+        and ``rows``: the field in ECI and :meth:`attitude_rows_at` at them, when already
+        computed)."""
         if eci is None:
             eci = igrf_teme(self.r_km[idx], self.t[idx])
-        body = matvec(self.attitude_rows_at(idx), eci)
+        body = matvec(self.attitude_rows_at(idx) if rows is None else rows, eci)
         return np.asarray(body @ self.mount, dtype=np.float64)
 
     def attitude_rows_at(self, idx: NDArray[np.intp]) -> FloatArray:
