@@ -210,7 +210,12 @@ class Context:
 
     @property
     def ephemeris_sources(self) -> list[dict[str, str]]:
-        """``[{from, to, source}]``: which ephemeris served each stretch of samples."""
+        """``[{from, to, source}]``: which ephemeris served each stretch of samples (a new list
+        each time, of the spans made once)."""
+        return [dict(span) for span in self._source_spans]
+
+    @cached_property
+    def _source_spans(self) -> list[dict[str, str]]:
         _, _, _, src, labels = self._ephemeris
         return source_spans(self.t, src, labels)
 
@@ -260,6 +265,13 @@ class Context:
         change = np.zeros(self.n, dtype=np.int64)
         change[1:] = mode[1:] != mode[:-1]
         return np.cumsum(change)
+
+    @cached_property
+    def modes_present(self) -> frozenset[str]:
+        """The mode labels of the samples (one look per run of a mode, :attr:`mode_run`)."""
+        mode_run = self.mode_run
+        starts = np.flatnonzero(np.r_[True, mode_run[1:] != mode_run[:-1]])
+        return frozenset(str(m) for m in self.tm.mode[starts].tolist())
 
     @cached_property
     def attitude_known(self) -> BoolArray:

@@ -11,7 +11,7 @@ import numpy as np
 
 from ._oem_model import Oem
 from .config import AUTO_MAX_DEGREE, METHODS, EstimationConfig
-from .context import Context, EstimationInputError
+from .context import NOMINAL_MODES, Context, EstimationInputError
 from .igrf import thread_budget
 from .result import EstimateResult
 from .selection import GeomagneticIndices
@@ -107,11 +107,14 @@ def _auto_degree(method: str, ctx: Context) -> EstimateResult:
 
 def applicable_methods(tm: Telemetry) -> list[str]:
     """Methods the data can support: attitude_ls needs quaternions; orbit_geometry needs EP/SP."""
-    out = []
-    if np.any(np.isin(tm.mode, ("earth", "sun"))):
-        out.append("orbit_geometry")
+    return _applicable(bool(np.any(np.isin(tm.mode, NOMINAL_MODES))), tm.has_quaternions)
+
+
+def _applicable(nominal_modes: bool, quaternions: bool) -> list[str]:
+    """:func:`applicable_methods` from whether EP/SP samples and quaternions are present."""
+    out = ["orbit_geometry"] if nominal_modes else []
     out.append("twostep")
-    if tm.has_quaternions:
+    if quaternions:
         out.append("attitude_ls")
     return out
 
@@ -207,7 +210,8 @@ def estimate_all(
     say = progress or (lambda _msg: None)
     say(f"preparing geometry for {len(tm)} samples")
     base = Context(tm, tles, config, indices, oems=oems)
-    applicable = applicable_methods(tm)
+    nominal = bool(base.modes_present & set(NOMINAL_MODES))  # as applicable_methods(tm)
+    applicable = _applicable(nominal, base.tm.has_quaternions)
     runnable = [m for m in METHODS if m in applicable]
     n_threads = min(thread_budget() if threads is None else max(int(threads), 1), len(runnable))
     outcomes: dict[str, EstimateResult | str] = {}
