@@ -122,7 +122,9 @@ def bias_at_blocks(
     x: FloatArray, layout: Layout, group: NDArray[np.intp], basis: FloatArray
 ) -> FloatArray:
     """(K, 3) bias of each block from the solution ``x``."""
-    offsets = x[: layout.n_offsets].reshape(-1, 3)[group]
+    offsets = x[: layout.n_offsets].reshape(-1, 3)
+    if offsets.shape[0] > 1:  # one group: broadcast instead of gathered
+        offsets = offsets[group]
     coef = x[layout.n_offsets : layout.n_bias_terms].reshape(-1, 3)
     return np.asarray(offsets + basis @ coef, dtype=np.float64)
 

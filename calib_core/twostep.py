@@ -119,6 +119,17 @@ def _linear_step(
     return x
 
 
+def _bias_columns(layout: Layout, group: IntArray, basis: FloatArray) -> FloatArray:
+    """(K, n_bias_terms): d b_k / d x of each bias term on the one axis it moves, term j axis
+    j % 3 (:func:`calib_core._model_terms.bias_design`, whose other axes are zeros)."""
+    cols = np.arange(layout.n_bias_terms)
+    return np.ascontiguousarray(bias_design(layout, group, basis)[:, cols % 3, cols])
+
+
+#: the pairs of axes of D's terms (xx, yy, zz, xy, xz, yz)
+_D_PAIRS = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+
+
 def _model(
     x: FloatArray, data: _Data, group: IntArray, layout: Layout, design: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
@@ -126,7 +137,7 @@ def _model(
 
     b_k is block k's bias (its group's offset plus the drift and regressor terms). The residual
     against the target |H_k|^2 (block means; d is a unit vector) is then that of
-    ``|(I + D)^-1 (B - b)|^2 = |H + q d|^2``. ``design``: :func:`bias_design` of the blocks.
+    ``|(I + D)^-1 (B - b)|^2 = |H + q d|^2``. ``design``: :func:`_bias_columns` of the blocks.
     """
     B, Hd = data.B, data.Hd
     b = bias_at_blocks(x, layout, group, data.basis)
@@ -140,19 +151,14 @@ def _model(
         v = u
     f = np.einsum("ki,ki->k", u, u)
     J = np.zeros((B.shape[0], layout.p))
-    J[:, : layout.n_bias_terms] = -2.0 * np.einsum("ki,kip->kp", v, design)
+    axis = np.arange(layout.n_bias_terms) % 3
+    J[:, : layout.n_bias_terms] = -2.0 * (v[:, axis] * design)
     if layout.full:
-        J[:, layout.d] = -2.0 * np.stack(
-            [
-                v[:, 0] * u[:, 0],
-                v[:, 1] * u[:, 1],
-                v[:, 2] * u[:, 2],
-                v[:, 0] * u[:, 1] + v[:, 1] * u[:, 0],
-                v[:, 0] * u[:, 2] + v[:, 2] * u[:, 0],
-                v[:, 1] * u[:, 2] + v[:, 2] * u[:, 1],
-            ],
-            axis=1,
-        )
+        uc, vc = np.ascontiguousarray(u.T), np.ascontiguousarray(v.T)
+        d0 = layout.d.start
+        for c, (i, j) in enumerate(_D_PAIRS):
+            vu = vc[i] * uc[j] if i == j else vc[i] * uc[j] + vc[j] * uc[i]
+            J[:, d0 + c] = -2.0 * vu
     if layout.external:
         assert Hd is not None
         q = x[layout.q]
@@ -303,7 +309,7 @@ def _fit(data: _Data, layout: Layout, ctx: Context) -> Fit:
     B, H2, target, white_block = data.B, data.H2, data.target, data.white_block
     K = B.shape[0]
     group = layout.group_of(data.blocks.mode)
-    design = bias_design(layout, group, data.basis)  # the same at every step
+    design = _bias_columns(layout, group, data.basis)  # the same at every step
     cluster = cluster_ids(data.blocks.t_unix, data.period_s)
 
     # start: equal correlated and white error; then the variance model from the residuals
