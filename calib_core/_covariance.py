@@ -9,6 +9,7 @@ against correlated data. The reasoning: docs/methods_derivations.md, "Honest cov
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,13 +74,10 @@ def batch_covariance(
     Jw = J * (w / s2)[:, None]
     A = J.T @ Jw
     cov_white = _inv_spd(A + P)
-    C = int(np.unique(cluster).size) if m else 0
-    if p + 2 <= C:
-        order = np.argsort(cluster, kind="stable")
-        cs = cluster[order]
-        starts = np.flatnonzero(np.r_[True, cs[1:] != cs[:-1]])
-        g = np.add.reduceat(Jw[order] * r[order][:, None], starts, axis=0)  # (C, p)
-        student = float(stats.t.ppf(_ONE_SIGMA_QUANTILE, C - p))
+    C, scores = _batch_scores(Jw, r, cluster, p)
+    if scores is not None:
+        g = scores  # (C, p)
+        student = _student(C - p)
         M = (g.T @ g) * (C / (C - p)) * student**2
         f = float(prior_scale)
         C0 = cov_white if f == 1.0 else _inv_spd(A + f * P)
@@ -134,6 +132,34 @@ def prior_scale_for(cv: Covariance, x: FloatArray, prior_sigma: FloatArray) -> f
     shift = (f - 1.0) * (cv.cov_white @ (x / np.asarray(prior_sigma) ** 2))
     sigma = np.sqrt(np.clip(np.diag(cv.cov), 1e-30, None))
     return f if float(np.max(np.abs(shift) / sigma)) > _REFIT_SHIFT_SIGMA else 1.0
+
+
+def _batch_scores(
+    Jw: FloatArray, r: FloatArray, cluster: IntArray, p: int
+) -> tuple[int, FloatArray | None]:
+    """The number of batches C and, when there are at least p + 2, the score of each batch
+    (C, p): the rows' ``Jw * r`` summed per batch, in batch order."""
+    m = r.size
+    ordered = bool(np.all(cluster[1:] >= cluster[:-1]))  # batches of times: in order
+    if ordered:
+        C = int(np.count_nonzero(cluster[1:] != cluster[:-1])) + 1 if m else 0
+    else:
+        C = int(np.unique(cluster).size) if m else 0
+    if p + 2 > C:
+        return C, None
+    if ordered:
+        Jr, cs = Jw * r[:, None], cluster
+    else:
+        order = np.argsort(cluster, kind="stable")
+        Jr, cs = Jw[order] * r[order][:, None], cluster[order]
+    starts = np.flatnonzero(np.r_[True, cs[1:] != cs[:-1]])
+    return C, np.asarray(np.add.reduceat(Jr, starts, axis=0), dtype=np.float64)
+
+
+@functools.lru_cache(maxsize=256)
+def _student(dof: int) -> float:
+    """The Student-t factor of one sigma for ``dof`` degrees of freedom."""
+    return float(stats.t.ppf(_ONE_SIGMA_QUANTILE, dof))
 
 
 def _inv_spd(a: FloatArray) -> FloatArray:
