@@ -69,8 +69,8 @@ def _fp_row_means(
     frame = ctx.nominal_rows_at(idx)  # windows are single-mode: the sample's mode is theirs
     T = np.matmul(frame, np.transpose(att, (0, 2, 1)))  # body -> transformation frame
     te = np.einsum("nij,nj->ni", T, e_body)
-    sums = np.zeros((n_windows, 3))
-    np.add.at(sums, win, te)
+    # per component, the samples summed in order (as np.add.at, which is slower)
+    sums = np.stack([np.bincount(win, weights=te[:, c], minlength=n_windows) for c in range(3)], 1)
     counts = np.bincount(win, minlength=n_windows).astype(np.float64)
     means = sums / np.maximum(counts, 1.0)[:, None]
     return np.asarray(means[rows.window, rows.comp], dtype=np.float64)

@@ -112,10 +112,9 @@ def _segments(ctx: Context, candidate: BoolArray, max_gap_s: float) -> list[NDAr
     if idx.size == 0:
         return []
     t = ctx.t[idx]
-    brk = np.zeros(idx.size, dtype=bool)
-    brk[1:] = (mode_run[idx[1:]] != mode_run[idx[:-1]]) | (np.diff(t) > max_gap_s)
-    seg_id = np.cumsum(brk)
-    bounds = np.flatnonzero(np.diff(seg_id)) + 1
+    run = mode_run[idx]
+    brk = (run[1:] != run[:-1]) | (np.diff(t) > max_gap_s)  # a new stretch at sample k + 1
+    bounds = np.flatnonzero(brk) + 1
     return [s for s in np.split(idx, bounds) if s.size >= 3]
 
 

@@ -269,8 +269,8 @@ def lvlh_components(r_km: FloatArray, v_km_s: FloatArray) -> FloatArray:
         for c in (1, 2):
             np.multiply(a[c], a[c], out=tmp)
             norm += tmp
-        np.divide(a, np.sqrt(norm, out=norm), out=dst)
-        np.negative(dst, out=dst)
+        np.sqrt(norm, out=norm)
+        np.divide(a, np.negative(norm, out=norm), out=dst)  # a / -|a| = -(a / |a|) exactly
 
     minus_unit(r_km, out[2])  # z = -r / |r|
     cross(r_km, v_km_s, out[0])  # r x v, in x's rows until x is made
