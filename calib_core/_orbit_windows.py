@@ -105,8 +105,11 @@ class Rows:
 # windows
 
 
-def _segments(ctx: Context, candidate: BoolArray, max_gap_s: float) -> list[NDArray[np.intp]]:
-    """Index arrays of contiguous single-mode stretches of candidate samples."""
+def _segments(
+    ctx: Context, candidate: BoolArray, max_gap_s: float
+) -> list[tuple[NDArray[np.intp], FloatArray]]:
+    """Index arrays of contiguous single-mode stretches of candidate samples, with their
+    times."""
     mode_run = ctx.mode_run
     idx = np.flatnonzero(candidate)
     if idx.size == 0:
@@ -115,7 +118,8 @@ def _segments(ctx: Context, candidate: BoolArray, max_gap_s: float) -> list[NDAr
     run = mode_run[idx]
     brk = (run[1:] != run[:-1]) | (np.diff(t) > max_gap_s)  # a new stretch at sample k + 1
     bounds = np.flatnonzero(brk) + 1
-    return [s for s in np.split(idx, bounds) if s.size >= 3]
+    pieces = zip(np.split(idx, bounds), np.split(t, bounds), strict=True)
+    return [(s, ts) for s, ts in pieces if s.size >= 3]
 
 
 def _grid(t: FloatArray, step_s: float) -> NDArray[np.intp]:
@@ -157,10 +161,10 @@ def _window_integrals(
     hi = np.clip(b + 1, lo, n)
     for k in range(k_win):
         for c0 in range(int(lo[k]), int(hi[k]), chunk):
-            local = np.arange(c0, min(int(hi[k]), c0 + chunk))
-            vals = channels(local)
+            c1 = min(int(hi[k]), c0 + chunk)
+            vals = channels(np.arange(c0, c1))
             # einsum: no BLAS, so the sums do not depend on its threads
-            out[k] += np.einsum("cm,m->c", vals, half[local] + half[local + 1])
+            out[k] += np.einsum("cm,m->c", vals, half[c0:c1] + half[c0 + 1 : c1 + 1])
     jj = np.maximum(a - 1, 0)
     bb = np.minimum(b + 1, n - 1)
     ends = channels(np.concatenate([a, b, jj, bb])).T
@@ -262,8 +266,7 @@ class _Stretch:
         return np.asarray(self.t[self.grid], dtype=np.float64)
 
 
-def _stretch(ctx: Context, seg: NDArray[np.intp], run: int) -> _Stretch:
-    t = ctx.t[seg]
+def _stretch(ctx: Context, seg: NDArray[np.intp], t: FloatArray, run: int) -> _Stretch:
     g = _grid(t, _GEOMETRY_STEP_S)
     sg, tg = seg[g], t[g]
     rg, vg = ctx.r_km[sg], ctx.v_km_s[sg]
@@ -349,7 +352,8 @@ def find_windows(ctx: Context, modes: tuple[str, ...] = MODES) -> list[Window]:
     run_in_modes = np.isin(ctx.tm.mode[run_starts], modes)
     candidate = ctx.usable_without_torquer & ctx.attitude_known & run_in_modes[mode_run]
     stretches = [
-        _stretch(ctx, seg, int(mode_run[seg[0]])) for seg in _segments(ctx, candidate, og.max_gap_s)
+        _stretch(ctx, seg, t, int(mode_run[seg[0]]))
+        for seg, t in _segments(ctx, candidate, og.max_gap_s)
     ]
     windows: list[Window] = []
     for m in modes:
