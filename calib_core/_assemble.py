@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ._arrays import BoolArray, FloatArray
-from ._blocks import Blocks, cluster_ids
+from ._blocks import Blocks
 from ._companion import Fit, d_matrix, d_sigma_matrix
 from ._covariance import Covariance
 from ._model_terms import (
@@ -62,7 +62,7 @@ def _group_estimates(ctx: Context, fit: Fit, terms: Terms, epoch_unix: float) ->
     cfg = ctx.config
     blocks, layout, cv = fit.blocks, fit.layout, fit.covariance
     group = layout.group_of(blocks.mode)
-    cluster = cluster_ids(blocks.t_unix, fit.period_s)
+    cluster = ctx.batch_ids(blocks, fit.period_s)
     step = blocks.sample_step_s if blocks.sample_step_s > 0 else 1.0
     model2 = float(cfg.model_error_nT) ** 2  # reference-field error: does not average down
     out = _Groups()

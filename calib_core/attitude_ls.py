@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from ._arrays import BoolArray, FloatArray
 from ._assemble import assemble_result
-from ._blocks import Blocks, block_rate, cluster_ids
+from ._blocks import Blocks, block_rate
 from ._companion import Fit, Layout, d_matrix, empty_fit, robust_keep, with_model_check
 from ._covariance import batch_covariance, prior_scale_for
 from ._lsq import solve_x
@@ -254,7 +254,7 @@ def _fit(
     K = B.shape[0]
     y = (B - R).reshape(-1)
     white_block = white2[None, :] / blocks.count[:, None]  # (K, 3)
-    cluster = np.repeat(cluster_ids(blocks.t_unix, period_s), 3)
+    cluster = np.repeat(ctx.batch_ids(blocks, period_s), 3)
     state = _Irls(
         x=np.zeros(layout.p),
         keep=np.ones(K, dtype=bool),

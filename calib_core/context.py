@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 
 from ._arrays import BoolArray, FloatArray
 from ._block_reference import BlockReference, IgrfSplines, block_reference, igrf_splines
-from ._blocks import Blocks, make_blocks
+from ._blocks import Blocks, cluster_ids, make_blocks
 from ._ephemeris_sources import ephemeris_states, source_spans
 from ._oem_model import Oem
 from .config import EstimationConfig
@@ -111,6 +111,17 @@ class Context:
         unique while the entry lives."""
         held, value = self.memo(("for_blocks", id(blocks), name), lambda: (blocks, build()))
         return value if held is blocks else build()
+
+    def batch_ids(self, blocks: Blocks, period_s: float) -> NDArray[np.intp]:
+        """(K,) orbit-long batch of each block (:func:`calib_core._blocks.cluster_ids`), once
+        per block plan and period (:meth:`for_blocks`); read-only."""
+
+        def build() -> NDArray[np.intp]:
+            ids = cluster_ids(blocks.t_unix, period_s)
+            ids.setflags(write=False)  # shared by the fits of both companion estimators
+            return ids
+
+        return self.for_blocks(blocks, f"batches {float(period_s)!r}", build)
 
     def config_key(self, method: str) -> str:
         """The configuration of ``method`` without its polynomial degree (a :meth:`memo` key)."""

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from ._arrays import BoolArray, FloatArray
 from ._assemble import assemble_result
-from ._blocks import Blocks, cluster_ids
+from ._blocks import Blocks
 from ._companion import Fit, Layout, d_matrix, empty_fit, robust_keep, with_model_check
 from ._covariance import batch_covariance, prior_scale_for
 from ._lsq import solve_x
@@ -310,7 +310,7 @@ def _fit(data: _Data, layout: Layout, ctx: Context) -> Fit:
     K = B.shape[0]
     group = layout.group_of(data.blocks.mode)
     design = _bias_columns(layout, group, data.basis)  # the same at every step
-    cluster = cluster_ids(data.blocks.t_unix, data.period_s)
+    cluster = ctx.batch_ids(data.blocks, data.period_s)
 
     # start: equal correlated and white error; then the variance model from the residuals
     s_c2 = data.white2 if data.white2 > 0 else 1.0
