@@ -121,7 +121,9 @@ def _reduce(ctx: Context) -> _Reduced:
     R = ref.b_body_nT @ ctx.mount  # v_mag = mount^T v_body
     Rd = None
     if ac.external_field == "ring_current":
-        Rd = matvec(ref.rows, ring_current_axis_by_block(blocks)) @ ctx.mount
+        # the axis at the blocks, shared with twostep
+        axis = ctx.for_blocks(blocks, "ring axis", lambda: ring_current_axis_by_block(blocks))
+        Rd = matvec(ref.rows, axis) @ ctx.mount
     terms, period_s, b_mean = block_basics(ctx, blocks)
     return _Reduced(
         blocks=blocks,

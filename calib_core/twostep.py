@@ -213,7 +213,9 @@ def _reduce(ctx: Context) -> _Reduced:
         blocks, ref = blocks.take(keep, ctx.t), ref.take(keep)
     Hd = None
     if tc.external_field == "ring_current":
-        Hd = np.einsum("ki,ki->k", ref.b_eci_nT, ring_current_axis_by_block(blocks))
+        # the axis at the blocks, shared with attitude_ls
+        axis = ctx.for_blocks(blocks, "ring axis", lambda: ring_current_axis_by_block(blocks))
+        Hd = np.einsum("ki,ki->k", ref.b_eci_nT, axis)
     terms, period_s, b_mean = block_basics(ctx, blocks)
     return _Reduced(
         blocks=blocks,
