@@ -69,8 +69,8 @@ def _fp_row_means(
     frame = ctx.nominal_rows_at(idx)  # windows are single-mode: the sample's mode is theirs
     T = np.matmul(frame, np.transpose(att, (0, 2, 1)))  # body -> transformation frame
     te = np.einsum("nij,nj->ni", T, e_body)
-    sums = np.zeros((n_windows, 3))
-    np.add.at(sums, win, te)
+    # per component, the samples summed in order (as np.add.at, which is slower)
+    sums = np.stack([np.bincount(win, weights=te[:, c], minlength=n_windows) for c in range(3)], 1)
     counts = np.bincount(win, minlength=n_windows).astype(np.float64)
     means = sums / np.maximum(counts, 1.0)[:, None]
     return np.asarray(means[rows.window, rows.comp], dtype=np.float64)
@@ -87,8 +87,10 @@ def _harmonic_part(
         idx = fit.index
         att = ctx.attitude_rows_at(idx)
         axis = matvec(att, ring_current_axis_teme(ctx.t[idx], epoch)) @ ctx.mount
-        e_body = (ctx.b_ref_mag_at(idx) @ D.T + q * axis) @ ctx.mount.T
-        T = np.matmul(ctx.nominal_rows_at(idx), np.transpose(att, (0, 2, 1)))
+        e_body = (ctx.b_ref_mag_at(idx, fit.b_ref_eci_nT, att) @ D.T + q * axis) @ ctx.mount.T
+        T = fit.frame_T
+        if T is None:  # the nominal attitude: T = frame rows (attitude rows transposed)
+            T = np.matmul(ctx.nominal_rows_at(idx), np.transpose(att, (0, 2, 1)))
         part = fit.parts([np.einsum("nij,nj->ni", T, e_body)])[0]
         for i, w in enumerate(windows):
             if w.harmonic is fit and w.grid_position is not None and w.grid_position.size:
@@ -113,8 +115,8 @@ def field_proportional(
     if not len(rows):
         return np.zeros(len(rows)), none
     idx, win = _fp_samples(windows, rows)
-    b_ref = ctx.b_ref_mag_at(idx)
     att = ctx.attitude_rows_at(idx)
+    b_ref = ctx.b_ref_mag_at(idx, rows=att)
     t = ctx.t[idx]
     epoch = 0.5 * (float(t.min()) + float(t.max()))
     axis = matvec(att, ring_current_axis_teme(t, epoch)) @ ctx.mount  # magnetometer frame

@@ -105,18 +105,21 @@ class Rows:
 # windows
 
 
-def _segments(ctx: Context, candidate: BoolArray, max_gap_s: float) -> list[NDArray[np.intp]]:
-    """Index arrays of contiguous single-mode stretches of candidate samples."""
+def _segments(
+    ctx: Context, candidate: BoolArray, max_gap_s: float
+) -> list[tuple[NDArray[np.intp], FloatArray]]:
+    """Index arrays of contiguous single-mode stretches of candidate samples, with their
+    times."""
     mode_run = ctx.mode_run
     idx = np.flatnonzero(candidate)
     if idx.size == 0:
         return []
     t = ctx.t[idx]
-    brk = np.zeros(idx.size, dtype=bool)
-    brk[1:] = (mode_run[idx[1:]] != mode_run[idx[:-1]]) | (np.diff(t) > max_gap_s)
-    seg_id = np.cumsum(brk)
-    bounds = np.flatnonzero(np.diff(seg_id)) + 1
-    return [s for s in np.split(idx, bounds) if s.size >= 3]
+    run = mode_run[idx]
+    brk = (run[1:] != run[:-1]) | (np.diff(t) > max_gap_s)  # a new stretch at sample k + 1
+    bounds = np.flatnonzero(brk) + 1
+    pieces = zip(np.split(idx, bounds), np.split(t, bounds), strict=True)
+    return [(s, ts) for s, ts in pieces if s.size >= 3]
 
 
 def _grid(t: FloatArray, step_s: float) -> NDArray[np.intp]:
@@ -158,10 +161,10 @@ def _window_integrals(
     hi = np.clip(b + 1, lo, n)
     for k in range(k_win):
         for c0 in range(int(lo[k]), int(hi[k]), chunk):
-            local = np.arange(c0, min(int(hi[k]), c0 + chunk))
-            vals = channels(local)
+            c1 = min(int(hi[k]), c0 + chunk)
+            vals = channels(np.arange(c0, c1))
             # einsum: no BLAS, so the sums do not depend on its threads
-            out[k] += np.einsum("cm,m->c", vals, half[local] + half[local + 1])
+            out[k] += np.einsum("cm,m->c", vals, half[c0:c1] + half[c0 + 1 : c1 + 1])
     jj = np.maximum(a - 1, 0)
     bb = np.minimum(b + 1, n - 1)
     ends = channels(np.concatenate([a, b, jj, bb])).T
@@ -186,7 +189,7 @@ _GEOMETRY_STEP_S = 10.0
 
 def _rows_of(a: FloatArray, idx: NDArray[np.intp]) -> FloatArray:
     """(k, len(idx)) contiguous copy of the columns of a (n, k) at rows idx."""
-    return np.ascontiguousarray(a[idx].T)
+    return np.ascontiguousarray(np.take(a, idx, axis=0).T)  # take: faster than a[idx]
 
 
 class _MeasuredChannels:
@@ -221,13 +224,18 @@ class _MeasuredChannels:
             else:
                 F = np.moveaxis(sun_pointing_rows(r.T, v.T, sun_unit_teme(self.t[i])), 0, -1)
             T = out[5:14].reshape(3, 3, -1)
+            tmp = np.empty(idx.size)
             for j in range(3):
                 for k in range(3):
                     np.multiply(F[j, 0], R[0, k], out=T[j, k])
-                    T[j, k] += F[j, 1] * R[1, k]
-                    T[j, k] += F[j, 2] * R[2, k]
+                    for m in (1, 2):
+                        np.multiply(F[j, m], R[m, k], out=tmp)
+                        T[j, k] += tmp
             for j in range(3):
-                out[j] = T[j, 0] * b[0] + T[j, 1] * b[1] + T[j, 2] * b[2]
+                np.multiply(T[j, 0], b[0], out=out[j])
+                for m in (1, 2):
+                    np.multiply(T[j, m], b[m], out=tmp)
+                    out[j] += tmp
             out[0:3] *= speed
             out[5:14] *= speed
         out[3] = speed
@@ -248,6 +256,7 @@ class _Stretch:
     speed: FloatArray  # (g,) EP: |v| / mean; SP: ones
     scale: float  # the mean speed
     mu: FloatArray  # (g, 3) frame components of IGRF-14
+    b_ref_eci_nT: FloatArray  # (g, 3) IGRF-14, ECI
     #: (g, 3) harmonic parts of the measured field and of mu (zeros without harmonics)
     p_meas: FloatArray | None = None
     p_ref: FloatArray | None = None
@@ -257,8 +266,7 @@ class _Stretch:
         return np.asarray(self.t[self.grid], dtype=np.float64)
 
 
-def _stretch(ctx: Context, seg: NDArray[np.intp], run: int) -> _Stretch:
-    t = ctx.t[seg]
+def _stretch(ctx: Context, seg: NDArray[np.intp], t: FloatArray, run: int) -> _Stretch:
     g = _grid(t, _GEOMETRY_STEP_S)
     sg, tg = seg[g], t[g]
     rg, vg = ctx.r_km[sg], ctx.v_km_s[sg]
@@ -267,6 +275,7 @@ def _stretch(ctx: Context, seg: NDArray[np.intp], run: int) -> _Stretch:
     frame_g = lvlh_rows(rg, vg) if earth else sun_pointing_rows(rg, vg, sun_unit_teme(tg))
     speed_g = np.linalg.norm(vg, axis=1) if earth else np.ones(tg.size)
     scale = float(np.mean(speed_g))
+    b_ref = igrf_teme(rg, tg)
     return _Stretch(
         seg=seg,
         t=t,
@@ -276,16 +285,18 @@ def _stretch(ctx: Context, seg: NDArray[np.intp], run: int) -> _Stretch:
         phase=orbit_phase_rad(rg, vg, tg),
         speed=speed_g / scale,
         scale=scale,
-        mu=matvec(frame_g, igrf_teme(rg, tg)),
+        mu=matvec(frame_g, b_ref),
+        b_ref_eci_nT=b_ref,
     )
 
 
-def _measured_frame(ctx: Context, idx: NDArray[np.intp], mode: str) -> FloatArray:
-    """(n, 3) T @ B_body and (n, 3, 3) T at samples (T = I for the nominal attitude)."""
+def _measured_frame(ctx: Context, idx: NDArray[np.intp], T: FloatArray | None) -> FloatArray:
+    """(n, 3) T @ B_body at samples, T (n, 3, 3) from :func:`_frame_T` (None: T = I, the
+    nominal attitude)."""
     b = ctx.b_body_nT[idx]
-    if ctx.tm.quat_wxyz is None:
+    if T is None:
         return np.asarray(b, dtype=np.float64)
-    return np.asarray(np.einsum("nij,nj->ni", _frame_T(ctx, idx, mode), b), dtype=np.float64)
+    return np.asarray(np.einsum("nij,nj->ni", T, b), dtype=np.float64)
 
 
 def _frame_T(ctx: Context, idx: NDArray[np.intp], mode: str) -> FloatArray:
@@ -310,8 +321,11 @@ def _harmonics(ctx: Context, stretches: list[_Stretch]) -> HarmonicFit | None:
     if fit is None:
         return None
     p_meas, p_ref = fit.parts(
-        [_measured_frame(ctx, idx, mode), np.concatenate([s.mu for s in stretches])]
+        [_measured_frame(ctx, idx, T), np.concatenate([s.mu for s in stretches])]
     )
+    fit.frame_T = T
+    if len(stretches) == 1:  # IGRF-14 of one call for exactly these points
+        fit.b_ref_eci_nT = stretches[0].b_ref_eci_nT
     bounds = np.cumsum([0] + [s.grid.size for s in stretches])
     for s, a, b in zip(stretches, bounds[:-1], bounds[1:], strict=True):
         s.p_meas, s.p_ref = p_meas[a:b], p_ref[a:b]
@@ -338,7 +352,8 @@ def find_windows(ctx: Context, modes: tuple[str, ...] = MODES) -> list[Window]:
     run_in_modes = np.isin(ctx.tm.mode[run_starts], modes)
     candidate = ctx.usable_without_torquer & ctx.attitude_known & run_in_modes[mode_run]
     stretches = [
-        _stretch(ctx, seg, int(mode_run[seg[0]])) for seg in _segments(ctx, candidate, og.max_gap_s)
+        _stretch(ctx, seg, t, int(mode_run[seg[0]]))
+        for seg, t in _segments(ctx, candidate, og.max_gap_s)
     ]
     windows: list[Window] = []
     for m in modes:

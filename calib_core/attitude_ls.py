@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 
 from ._arrays import BoolArray, FloatArray
 from ._assemble import assemble_result
-from ._blocks import Blocks, block_rate, cluster_ids
+from ._blocks import Blocks, block_rate
 from ._companion import Fit, Layout, d_matrix, empty_fit, robust_keep, with_model_check
 from ._covariance import batch_covariance, prior_scale_for
 from ._lsq import solve_x
@@ -110,10 +110,10 @@ class _Reduced:
 
 def _reduce(ctx: Context) -> _Reduced:
     """Blocks of the usable samples with attitude and their means; the reference field, its
-    rotation and the ring-current axis at the block rate (:meth:`Context.block_reference`)."""
+    rotation and the ring-current axis at the block rate (:meth:`Context.companion_reference`)."""
     ac = ctx.config.attitude_ls
     blocks = ctx.companion_blocks(ac.max_rate_Hz, attitude=True)
-    ref = ctx.block_reference(blocks, attitude=True)
+    ref = ctx.companion_reference(blocks, attitude=True)
     if not bool(np.all(ref.ok)):  # a reference that is not finite: leave those blocks out
         keep = ref.ok
         blocks, ref = blocks.take(keep, ctx.t), ref.take(keep)
@@ -121,7 +121,9 @@ def _reduce(ctx: Context) -> _Reduced:
     R = ref.b_body_nT @ ctx.mount  # v_mag = mount^T v_body
     Rd = None
     if ac.external_field == "ring_current":
-        Rd = matvec(ref.rows, ring_current_axis_by_block(blocks)) @ ctx.mount
+        # the axis at the blocks, shared with twostep
+        axis = ctx.for_blocks(blocks, "ring axis", lambda: ring_current_axis_by_block(blocks))
+        Rd = matvec(ref.rows, axis) @ ctx.mount
     terms, period_s, b_mean = block_basics(ctx, blocks)
     return _Reduced(
         blocks=blocks,
@@ -254,7 +256,7 @@ def _fit(
     K = B.shape[0]
     y = (B - R).reshape(-1)
     white_block = white2[None, :] / blocks.count[:, None]  # (K, 3)
-    cluster = np.repeat(cluster_ids(blocks.t_unix, period_s), 3)
+    cluster = np.repeat(ctx.batch_ids(blocks, period_s), 3)
     state = _Irls(
         x=np.zeros(layout.p),
         keep=np.ones(K, dtype=bool),

@@ -18,6 +18,7 @@ the contexts :meth:`Context.with_config` makes, so ``poly_degree: "auto"`` reduc
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Callable, Sequence
 from functools import cached_property
@@ -28,7 +29,7 @@ from numpy.typing import NDArray
 
 from ._arrays import BoolArray, FloatArray
 from ._block_reference import BlockReference, IgrfSplines, block_reference, igrf_splines
-from ._blocks import Blocks, make_blocks
+from ._blocks import Blocks, cluster_ids, make_blocks
 from ._ephemeris_sources import ephemeris_states, source_spans
 from ._oem_model import Oem
 from .config import EstimationConfig
@@ -111,6 +112,17 @@ class Context:
         held, value = self.memo(("for_blocks", id(blocks), name), lambda: (blocks, build()))
         return value if held is blocks else build()
 
+    def batch_ids(self, blocks: Blocks, period_s: float) -> NDArray[np.intp]:
+        """(K,) orbit-long batch of each block (:func:`calib_core._blocks.cluster_ids`), once
+        per block plan and period (:meth:`for_blocks`); read-only."""
+
+        def build() -> NDArray[np.intp]:
+            ids = cluster_ids(blocks.t_unix, period_s)
+            ids.setflags(write=False)  # shared by the fits of both companion estimators
+            return ids
+
+        return self.for_blocks(blocks, f"batches {float(period_s)!r}", build)
+
     def config_key(self, method: str) -> str:
         """The configuration of ``method`` without its polynomial degree (a :meth:`memo` key)."""
         cfg = self.config.with_degree(method, 0).with_method(method)
@@ -153,6 +165,15 @@ class Context:
         key = ("subset", int(index[0]), int(index.size))
         span = slice(int(index[0]), int(index[-1]) + 1)  # views instead of copies
         return self.memo(key, lambda: self._subset(span)).with_config(self.config)
+
+    def adopt_subset(self, index: NDArray[np.intp], sub: Context) -> None:
+        """After a method ran on ``sub`` = :meth:`subset` (index): keep what it computed (the
+        geometry of those samples) for the next method's subset of the same samples."""
+        if index.size == 0:
+            return
+        shared = self._memo.get(("subset", int(index[0]), int(index.size)))
+        if isinstance(shared, Context) and shared.tm is sub.tm:
+            shared.adopt_all(sub)
 
     def _subset(self, index: NDArray[np.intp] | slice) -> Context:
         other = Context(self.tm.select(index), self.tles, self.config, self.indices, oems=self.oems)
@@ -200,7 +221,12 @@ class Context:
 
     @property
     def ephemeris_sources(self) -> list[dict[str, str]]:
-        """``[{from, to, source}]``: which ephemeris served each stretch of samples."""
+        """``[{from, to, source}]``: which ephemeris served each stretch of samples (a new list
+        each time, of the spans made once)."""
+        return [dict(span) for span in self._source_spans]
+
+    @cached_property
+    def _source_spans(self) -> list[dict[str, str]]:
         _, _, _, src, labels = self._ephemeris
         return source_spans(self.t, src, labels)
 
@@ -250,6 +276,13 @@ class Context:
         change = np.zeros(self.n, dtype=np.int64)
         change[1:] = mode[1:] != mode[:-1]
         return np.cumsum(change)
+
+    @cached_property
+    def modes_present(self) -> frozenset[str]:
+        """The mode labels of the samples (one look per run of a mode, :attr:`mode_run`)."""
+        mode_run = self.mode_run
+        starts = np.flatnonzero(np.r_[True, mode_run[1:] != mode_run[:-1]])
+        return frozenset(str(m) for m in self.tm.mode[starts].tolist())
 
     @cached_property
     def attitude_known(self) -> BoolArray:
@@ -359,9 +392,22 @@ class Context:
 
         def build() -> Blocks:
             candidate = self.usable & self.attitude_known if attitude else self.usable
-            return make_blocks(self.t, self.tm.mode, candidate, max_rate_Hz)
+            return make_blocks(self.t, self.tm.mode, candidate, max_rate_Hz, self.mode_run)
 
         return self.memo(("blocks", float(max_rate_Hz), attitude), build)
+
+    def companion_reference(self, blocks: Blocks, attitude: bool) -> BlockReference:
+        """:meth:`block_reference` of a block plan, once per plan (:meth:`for_blocks`). Without
+        ``attitude``, the reference with attitude of the same plan serves when one was made
+        (its ECI field and |B|^2 are the same numbers: ``estimate_all`` runs ``attitude_ls``
+        before ``twostep``)."""
+        if not attitude:
+            held = self._memo.get(("for_blocks", id(blocks), "reference:attitude"))
+            if held is not None and held[0] is blocks:
+                full: BlockReference = held[1]
+                return dataclasses.replace(full, rows=None, b_body_nT=None)
+        name = "reference:attitude" if attitude else "reference"
+        return self.for_blocks(blocks, name, lambda: self.block_reference(blocks, attitude))
 
     def block_reference(self, blocks: Blocks, attitude: bool) -> BlockReference:
         """Block means of IGRF-14 (ECI), of its square and, with ``attitude`` (quaternions),
@@ -376,10 +422,15 @@ class Context:
     def b_ref_body_nT(self) -> FloatArray:
         return matvec(self.attitude_rows, self.b_ref_eci_nT)
 
-    def b_ref_mag_at(self, idx: NDArray[np.intp]) -> FloatArray:
-        """IGRF-14 in the magnetometer frame at a subset of samples (computed directly)."""
-        eci = igrf_teme(self.r_km[idx], self.t[idx])
-        body = matvec(self.attitude_rows_at(idx), eci)
+    def b_ref_mag_at(
+        self, idx: NDArray[np.intp], eci: FloatArray | None = None, rows: FloatArray | None = None
+    ) -> FloatArray:
+        """IGRF-14 in the magnetometer frame at a subset of samples (computed directly; ``eci``
+        and ``rows``: the field in ECI and :meth:`attitude_rows_at` at them, when already
+        computed)."""
+        if eci is None:
+            eci = igrf_teme(self.r_km[idx], self.t[idx])
+        body = matvec(self.attitude_rows_at(idx) if rows is None else rows, eci)
         return np.asarray(body @ self.mount, dtype=np.float64)
 
     def attitude_rows_at(self, idx: NDArray[np.intp]) -> FloatArray:

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from ._arrays import BoolArray, FloatArray
 from ._assemble import assemble_result
-from ._blocks import Blocks, cluster_ids
+from ._blocks import Blocks
 from ._companion import Fit, Layout, d_matrix, empty_fit, robust_keep, with_model_check
 from ._covariance import batch_covariance, prior_scale_for
 from ._lsq import solve_x
@@ -63,8 +63,11 @@ def _group_design(B: FloatArray, group: IntArray, layout: Layout, scale: FloatAr
 def _centre(a: FloatArray, group: IntArray, w: FloatArray, n_groups: int) -> FloatArray:
     """Subtract each group's weighted mean (rows of ``a``)."""
     flat = a.reshape(a.shape[0], -1)
+    vals = w[:, None] * flat
+    # per column, the rows summed in order (as np.add.at, which is slower)
     sums = np.zeros((n_groups, flat.shape[1]))
-    np.add.at(sums, group, w[:, None] * flat)
+    for c in range(flat.shape[1]):
+        sums[:, c] = np.bincount(group, weights=vals[:, c], minlength=n_groups)
     sw = np.bincount(group, weights=w, minlength=n_groups)
     means = sums / np.where(sw > 0, sw, 1.0)[:, None]
     return np.asarray((flat - means[group]).reshape(a.shape), dtype=np.float64)
@@ -116,14 +119,25 @@ def _linear_step(
     return x
 
 
+def _bias_columns(layout: Layout, group: IntArray, basis: FloatArray) -> FloatArray:
+    """(K, n_bias_terms): d b_k / d x of each bias term on the one axis it moves, term j axis
+    j % 3 (:func:`calib_core._model_terms.bias_design`, whose other axes are zeros)."""
+    cols = np.arange(layout.n_bias_terms)
+    return np.ascontiguousarray(bias_design(layout, group, basis)[:, cols % 3, cols])
+
+
+#: the pairs of axes of D's terms (xx, yy, zz, xy, xz, yz)
+_D_PAIRS = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+
+
 def _model(
-    x: FloatArray, data: _Data, group: IntArray, layout: Layout
+    x: FloatArray, data: _Data, group: IntArray, layout: Layout, design: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
     """f_k = |(I + D)^-1 (B_k - b_k)|^2 - (2 q H_k.d + q^2) and its Jacobian (K, p).
 
     b_k is block k's bias (its group's offset plus the drift and regressor terms). The residual
     against the target |H_k|^2 (block means; d is a unit vector) is then that of
-    ``|(I + D)^-1 (B - b)|^2 = |H + q d|^2``.
+    ``|(I + D)^-1 (B - b)|^2 = |H + q d|^2``. ``design``: :func:`_bias_columns` of the blocks.
     """
     B, Hd = data.B, data.Hd
     b = bias_at_blocks(x, layout, group, data.basis)
@@ -137,21 +151,14 @@ def _model(
         v = u
     f = np.einsum("ki,ki->k", u, u)
     J = np.zeros((B.shape[0], layout.p))
-    J[:, : layout.n_bias_terms] = -2.0 * np.einsum(
-        "ki,kip->kp", v, bias_design(layout, group, data.basis)
-    )
+    axis = np.arange(layout.n_bias_terms) % 3
+    J[:, : layout.n_bias_terms] = -2.0 * (v[:, axis] * design)
     if layout.full:
-        J[:, layout.d] = -2.0 * np.stack(
-            [
-                v[:, 0] * u[:, 0],
-                v[:, 1] * u[:, 1],
-                v[:, 2] * u[:, 2],
-                v[:, 0] * u[:, 1] + v[:, 1] * u[:, 0],
-                v[:, 0] * u[:, 2] + v[:, 2] * u[:, 0],
-                v[:, 1] * u[:, 2] + v[:, 2] * u[:, 1],
-            ],
-            axis=1,
-        )
+        uc, vc = np.ascontiguousarray(u.T), np.ascontiguousarray(v.T)
+        d0 = layout.d.start
+        for c, (i, j) in enumerate(_D_PAIRS):
+            vu = vc[i] * uc[j] if i == j else vc[i] * uc[j] + vc[j] * uc[i]
+            J[:, d0 + c] = -2.0 * vu
     if layout.external:
         assert Hd is not None
         q = x[layout.q]
@@ -197,16 +204,18 @@ class _Reduced:
 
 def _reduce(ctx: Context) -> _Reduced:
     """Blocks of the usable samples and their means; the reference field at the block rate
-    (:meth:`Context.block_reference`)."""
+    (:meth:`Context.companion_reference`)."""
     tc = ctx.config.twostep
     blocks = ctx.companion_blocks(tc.max_rate_Hz, attitude=False)
-    ref = ctx.block_reference(blocks, attitude=False)
+    ref = ctx.companion_reference(blocks, attitude=False)
     if not bool(np.all(ref.ok)):  # a reference that is not finite: leave those blocks out
         keep = ref.ok
         blocks, ref = blocks.take(keep, ctx.t), ref.take(keep)
     Hd = None
     if tc.external_field == "ring_current":
-        Hd = np.einsum("ki,ki->k", ref.b_eci_nT, ring_current_axis_by_block(blocks))
+        # the axis at the blocks, shared with attitude_ls
+        axis = ctx.for_blocks(blocks, "ring axis", lambda: ring_current_axis_by_block(blocks))
+        Hd = np.einsum("ki,ki->k", ref.b_eci_nT, axis)
     terms, period_s, b_mean = block_basics(ctx, blocks)
     return _Reduced(
         blocks=blocks,
@@ -264,11 +273,12 @@ def _gauss_newton(
     keep: BoolArray,
     prior: FloatArray,
     clip: float,
+    design: FloatArray,
 ) -> tuple[FloatArray, BoolArray, int, bool]:
     """Robust Gauss-Newton from ``x``: (solution, blocks kept, iterations, converged)."""
     H2, target, white_block = data.H2, data.target, data.white_block
     for iterations in range(1, _GN_MAX_ITER + 1):
-        f, J = _model(x, data, group, layout)
+        f, J = _model(x, data, group, layout, design)
         r = target - f
         s_c2 = _correlated_variance(r[keep], H2[keep], white_block[keep], layout.p)
         var = 4.0 * H2 * (s_c2 + white_block)
@@ -301,7 +311,8 @@ def _fit(data: _Data, layout: Layout, ctx: Context) -> Fit:
     B, H2, target, white_block = data.B, data.H2, data.target, data.white_block
     K = B.shape[0]
     group = layout.group_of(data.blocks.mode)
-    cluster = cluster_ids(data.blocks.t_unix, data.period_s)
+    design = _bias_columns(layout, group, data.basis)  # the same at every step
+    cluster = ctx.batch_ids(data.blocks, data.period_s)
 
     # start: equal correlated and white error; then the variance model from the residuals
     s_c2 = data.white2 if data.white2 > 0 else 1.0
@@ -311,9 +322,9 @@ def _fit(data: _Data, layout: Layout, ctx: Context) -> Fit:
     prior_scale = 1.0
     for attempt in range(2):
         x, keep, iterations, converged = _gauss_newton(
-            data, layout, group, x, keep, prior / np.sqrt(prior_scale), clip
+            data, layout, group, x, keep, prior / np.sqrt(prior_scale), clip, design
         )
-        f, J = _model(x, data, group, layout)
+        f, J = _model(x, data, group, layout, design)
         r = target - f
         s_c2 = _correlated_variance(r[keep], H2[keep], white_block[keep], layout.p)
         w = 1.0 / (4.0 * H2 * (s_c2 + white_block))
