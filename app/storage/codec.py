@@ -90,8 +90,10 @@ _U64 = np.dtype("<u8")
 # the telemetry's columns
 
 
-def _columns(tm: Telemetry) -> dict[str, NDArray[Any]]:
-    """Present columns by pass-format name, canonical order (``ALL_COLUMNS``)."""
+def canonical_columns(tm: Telemetry) -> dict[str, NDArray[Any]]:
+    """The present columns of ``tm`` by pass-format name, in canonical order (``ALL_COLUMNS``),
+    contiguous: what :func:`encode_columns` and :func:`hash_columns` read (make them once
+    for both)."""
     out: dict[str, NDArray[Any]] = {"time": tm.time_unix}
     for j, c in enumerate(("bx", "by", "bz")):
         out[c] = tm.b_nT[:, j]
@@ -320,12 +322,6 @@ def _decode_mode(raw: bytes, n: int, width: int) -> NDArray[np.str_]:
 def encode_telemetry(tm: Telemetry) -> bytes:
     """Compressed columnar blob of ``tm`` (format in the module docstring)."""
     return encode_columns(len(tm), canonical_columns(tm))
-
-
-def canonical_columns(tm: Telemetry) -> dict[str, NDArray[Any]]:
-    """The present columns of ``tm`` by pass-format name, in canonical order, contiguous:
-    what :func:`encode_columns` and :func:`hash_columns` read (make them once for both)."""
-    return _columns(tm)
 
 
 def encode_columns(n: int, cols: dict[str, NDArray[Any]], runs: Runs | None = None) -> bytes:
