@@ -33,7 +33,7 @@ from sqlalchemy.exc import OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.db import queue
-from app.db.retry import RetryStrategy
+from app.db.retry import Decision, RetryStrategy
 from app.services import events
 from app.settings import Settings
 
@@ -210,9 +210,10 @@ class Worker:
             **more,
         }
 
-    def _refuse(self, job: queue.ClaimedJob, error: str, *, retryable: bool, outcome: str) -> None:
-        """End a job that is not run (no attempt left, or a kind this worker lacks)."""
-        queue.fail(
+    def _fail(self, job: queue.ClaimedJob, error: str, retryable: bool) -> Decision | None:
+        """Record a failed attempt (retry, failed or dead, by the retry strategy; None when
+        the lease was lost)."""
+        return queue.fail(
             self.factory,
             job,
             error,
@@ -220,6 +221,10 @@ class Worker:
             strategy=self.strategy,
             on_final=events.job_ended_badly,
         )
+
+    def _refuse(self, job: queue.ClaimedJob, error: str, *, retryable: bool, outcome: str) -> None:
+        """End a job that is not run (no attempt left, or a kind this worker lacks)."""
+        self._fail(job, error, retryable)
         _log.error("job %s: %s", outcome, error, extra=self._extra(job))
 
     def _execute(self, job: queue.ClaimedJob) -> None:
@@ -314,14 +319,7 @@ class Worker:
         retryable = not isinstance(exc, NON_RETRYABLE)
         message = str(exc) or type(exc).__name__
         error = message if not retryable else f"{type(exc).__name__}: {message}"
-        decision = _transient_db_retry(queue.fail)(
-            self.factory,
-            job,
-            error,
-            retryable=retryable,
-            strategy=self.strategy,
-            on_final=events.job_ended_badly,
-        )
+        decision = _transient_db_retry(self._fail)(job, error, retryable)
         extra = self._extra(job, duration_s=round(elapsed, 3), decision=decision)
         if decision == "retry":
             _log.warning(
