@@ -43,7 +43,7 @@ from .checks import (
     stack_for,
 )
 from .errors import CellError, PassTooLarge, PassValidationError, show
-from .times import parse_time_strings
+from .times import ns_to_unix, parse_time_strings, utc_iso_ns
 
 _CSV_BLOCK_ROWS = 65_536
 _CSV_BLOCK_BYTES = 1 << 20
@@ -134,13 +134,25 @@ def _slices(body: bytes) -> Iterator[tuple[int, int]]:
         lo = hi
 
 
+def _batch_times(batch: pa.RecordBatch) -> NDArray[np.float64] | None:
+    """The batch's ``time`` cells as Unix seconds when they take :func:`utc_iso_ns`'s path,
+    else None (they are parsed exactly later)."""
+    ns = utc_iso_ns(batch.column("time"))
+    return None if ns is None else ns_to_unix(ns)
+
+
 def _open_arrow(
-    body: bytes, header: list[str], types: dict[str, pa.DataType], include: list[str]
-) -> Iterator[pa.RecordBatch]:
+    body: bytes,
+    header: list[str],
+    types: dict[str, pa.DataType],
+    include: list[str],
+    times: bool = False,
+) -> Iterator[tuple[pa.RecordBatch, NDArray[np.float64] | None]]:
     """The record batches (about ``_CSV_BLOCK_BYTES`` of body each) of the columns
     ``include``: each slice of :func:`_slices` is parsed by Arrow (multi-threaded) in the
     background while the batches of the one before are consumed, so at most two slices are
-    held in Arrow form. Any Arrow error raises FastPathError."""
+    held in Arrow form. ``times``: each batch comes with its :func:`_batch_times`, computed in
+    the background too (else None). Any Arrow error raises FastPathError."""
     buf = pa.py_buffer(body)
     read_options = pacsv.ReadOptions(
         column_names=header, use_threads=True, block_size=_CSV_BLOCK_BYTES
@@ -155,9 +167,9 @@ def _open_arrow(
         check_utf8=True,
     )
 
-    def read(lo: int, hi: int) -> pa.Table:
+    def read(lo: int, hi: int) -> list[tuple[pa.RecordBatch, NDArray[np.float64] | None]]:
         try:
-            return pacsv.read_csv(
+            table = pacsv.read_csv(
                 pa.BufferReader(buf.slice(lo, hi - lo)),
                 read_options=read_options,
                 parse_options=parse_options,
@@ -165,17 +177,18 @@ def _open_arrow(
             )
         except (pa.ArrowInvalid, pa.ArrowNotImplementedError, pa.ArrowTypeError):
             raise FastPathError() from None
+        return [(b, _batch_times(b) if times else None) for b in table.to_batches()]
 
     slices = _slices(body)
     with ThreadPoolExecutor(1, thread_name_prefix="csv-slices") as pool:
         first = next(slices, None)
         pending = pool.submit(read, *first) if first is not None else None
         while pending is not None:
-            table = pending.result()
+            batches = pending.result()
             after = next(slices, None)
             pending = pool.submit(read, *after) if after is not None else None
-            yield from table.to_batches()
-            del table
+            yield from batches
+            del batches
 
 
 def _has_padded_number(body: bytes, header: list[str]) -> bool:
@@ -185,7 +198,7 @@ def _has_padded_number(body: bytes, header: list[str]) -> bool:
     if not _may_be_padded(body):
         return False
     numeric = [h for h in header if h not in ("time", "mode")]
-    for batch in _open_arrow(body, header, dict.fromkeys(numeric, pa.string()), numeric):
+    for batch, _ in _open_arrow(body, header, dict.fromkeys(numeric, pa.string()), numeric):
         for h in numeric:
             if pc.any(pc.match_substring_regex(batch.column(h), r"^[ \t]|[ \t]$")).as_py():
                 return True
@@ -225,7 +238,8 @@ class _FastColumns:
         self.rows = 0
         self.failed = False
 
-    def add(self, batch: pa.RecordBatch) -> None:
+    def add(self, batch: pa.RecordBatch, unix: NDArray[np.float64] | None = None) -> None:
+        """One batch; ``unix``: its times when already parsed (see :func:`_batch_times`)."""
         lo, hi = self.rows, self.rows + batch.num_rows
         self.rows = hi
         # more rows than lines (a lone carriage return): the slow pass reads them
@@ -244,7 +258,10 @@ class _FastColumns:
                 return
             self.mtq[lo:hi] = flags != 0
         try:
-            self.time[lo:hi], self.fmt = parse_time_strings(batch.column("time"), self.fmt)
+            if unix is not None and self.fmt != "unix":
+                self.time[lo:hi], self.fmt = unix, "iso"
+            else:
+                self.time[lo:hi], self.fmt = parse_time_strings(batch.column("time"), self.fmt)
         except CellError:
             self.failed = True
             return
@@ -289,16 +306,17 @@ class _FastColumns:
 def _parse_csv_fast(body: bytes, header: list[str], opts: Options) -> Telemetry:
     if _has_padded_number(body, header):
         raise FastPathError()
-    batches = _open_arrow(body, header, {h: _arrow_csv_type(h) for h in header}, header)
+    types = {h: _arrow_csv_type(h) for h in header}
+    batches = _open_arrow(body, header, types, header, times=True)
     first = next(batches, None)
     # the lines are counted while the second slice is parsed in the background
     out = _FastColumns(header, _row_capacity(body, opts))
     if first is not None:
-        out.add(first)
+        out.add(*first)
         del first
-    for batch in batches:
-        out.add(batch)
-        del batch
+    for batch, unix in batches:
+        out.add(batch, unix)
+        del batch, unix
     release()
     n = out.rows
     if n > opts.max_samples:

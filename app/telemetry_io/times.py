@@ -235,21 +235,66 @@ _RANGE_MESSAGES = {
 }
 
 
+#: The ``Z`` layouts :func:`utc_iso_ns` hands to Arrow, by byte length: none or 1-9 fraction
+#: digits, ``T`` or a space between date and time.
+_UTC_LENGTHS = frozenset({20, *range(22, 31)})
+_TS_NS_UTC = pa.timestamp("ns", tz="UTC")
+_NS_MIN = int(T_MIN_UNIX) * 1_000_000_000
+_NS_MAX = int(T_MAX_UNIX) * 1_000_000_000
+
+
+def utc_iso_ns(arr: pa.Array) -> NDArray[np.int64] | None:
+    """Integer nanoseconds of a string array (no nulls) whose every cell has one length and
+    the layout ``YYYY-MM-DD[T ]HH:MM:SS[.f{1,9}]Z``, or None when any cell is otherwise.
+
+    The length and the final ``Z`` are checked here. With them, Arrow's ISO 8601 cast (which
+    releases the GIL) takes its date-and-time-with-seconds branch, which checks every
+    separator, that every other byte is a digit, and that month, day, hour, minute and second
+    are in range (leap seconds rejected), as the exact parser does; the years are checked
+    against 1900-2199 on the result. Any failure gives None, and the caller parses the cells
+    exactly (same values, and the precise error). The two are compared cell for cell in the
+    tests.
+    """
+    n = len(arr)
+    if n == 0 or arr.null_count:
+        return None
+    offsets, data = string_matrix_parts(arr)
+    o0 = int(offsets[0])
+    width = int(offsets[1]) - o0
+    if width not in _UTC_LENGTHS or int(offsets[-1]) - o0 != n * width:
+        return None
+    if not bool(np.all(data[o0 + width - 1 : o0 + n * width : width] == 90)):  # "Z"
+        return None
+    try:
+        ns = pc.cast(arr, _TS_NS_UTC).cast(pa.int64()).to_numpy(zero_copy_only=False)
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
+        return None
+    ns = np.asarray(ns, dtype=np.int64)
+    if int(ns.min()) < _NS_MIN or int(ns.max()) >= _NS_MAX:
+        return None
+    return ns
+
+
 def _iso_to_unix(arr: pa.Array, column: str = "time") -> NDArray[np.float64]:
     """Exact ISO 8601 parse of a string array (no nulls) to float64 Unix seconds (UTC), per
-    block of :data:`BLOCK_ROWS` rows (in order: the first block with a bad row reports it)."""
+    block of :data:`BLOCK_ROWS` rows (in order: the first block with a bad row reports it);
+    the common ``Z`` layouts through :func:`utc_iso_ns` first."""
+    ns = utc_iso_ns(arr)
+    if ns is not None:
+        return ns_to_unix(ns)
     out = np.empty(len(arr), dtype=np.float64)
     for lo in range(0, len(arr), BLOCK_ROWS):
         block = arr.slice(lo, BLOCK_ROWS)
         try:
-            out[lo : lo + len(block)] = _iso_block(block, column)
+            out[lo : lo + len(block)] = sec_ns_to_unix(*iso_sec_ns(block, column))
         except CellError as e:
             raise CellError(lo + e.index, e.column, e.message) from None
     return out
 
 
-def _iso_block(arr: pa.Array, column: str) -> NDArray[np.float64]:
-    """Exact ISO 8601 parse of a string array (no nulls) to float64 Unix seconds (UTC).
+def iso_sec_ns(arr: pa.Array, column: str) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Exact ISO 8601 parse of a string array (no nulls): (whole Unix seconds, nanoseconds
+    0..999,999,999) of each cell (UTC).
 
     Vectorised per layout (length, fraction digits, zone form): the first unparsed row gives a
     template, every row of that length is checked against it and parsed at once, and so on.
@@ -311,7 +356,7 @@ def _iso_block(arr: pa.Array, column: str) -> NDArray[np.float64]:
         r += int(rest[0])
     if first_bad is not None:
         raise CellError(first_bad[0], column, first_bad[1])
-    return sec_ns_to_unix(sec_out, ns_out)
+    return sec_out, ns_out
 
 
 def parse_time_chunks(col: pa.ChunkedArray) -> NDArray[np.float64]:

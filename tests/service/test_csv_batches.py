@@ -34,9 +34,9 @@ def small_batches(monkeypatch: pytest.MonkeyPatch) -> list[int]:
     seen: list[int] = []
     add = tio_csv._FastColumns.add
 
-    def counting_add(self: Any, batch: pa.RecordBatch) -> None:
+    def counting_add(self: Any, batch: pa.RecordBatch, unix: Any = None) -> None:
         seen.append(batch.num_rows)
-        add(self, batch)
+        add(self, batch, unix)
 
     monkeypatch.setattr(tio_csv, "_CSV_BLOCK_BYTES", BLOCK)
     monkeypatch.setattr(tio_csv, "_CSV_SLICE_BYTES", 3 * BLOCK)  # slices parsed at once
@@ -214,9 +214,9 @@ def test_arrow_memory_held_is_a_few_batches(monkeypatch: pytest.MonkeyPatch) -> 
     held: list[int] = []
     add = tio_csv._FastColumns.add
 
-    def measuring_add(self: Any, batch: pa.RecordBatch) -> None:
+    def measuring_add(self: Any, batch: pa.RecordBatch, unix: Any = None) -> None:
         held.append(pa.total_allocated_bytes())
-        add(self, batch)
+        add(self, batch, unix)
 
     monkeypatch.setattr(tio_csv._FastColumns, "add", measuring_add)
     body = _body(_rows(200_000))
