@@ -145,12 +145,13 @@ def prepare_pass(
 
 def encode_pass(tm: Telemetry, runs: Runs) -> tuple[bytes, str, list[summaries.PassTiles]]:
     """(blob, content hash, summary tiles) of a pass: the canonical columns made once; the
-    hash and the tiles computed in a helper thread while this one encodes (the hash and the
-    compression release the GIL: about 0.16 s -> 0.09 s for a 10 Hz day)."""
+    hash and the tiles, and each column's encoding, as tasks of two helper threads (hashing,
+    the numpy work on whole columns and the compression release the GIL: 0.12 s -> 0.08 s
+    for a 10 Hz day, the blob byte for byte that of :func:`encode_telemetry`)."""
     n, cols = len(tm), canonical_columns(tm)
-    with ThreadPoolExecutor(1, thread_name_prefix="magbias-encode") as helper:
+    with ThreadPoolExecutor(2, thread_name_prefix="magbias-encode") as helper:
         side = helper.submit(lambda: (hash_columns(n, cols, runs), summaries.compute(tm, runs)))
-        blob = encode_columns(n, cols, runs)
+        blob = encode_columns(n, cols, runs, pool=helper)
         digest, tiles = side.result()
     return blob, digest, tiles
 

@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import hashlib
 import struct
+from concurrent.futures import Executor
 from typing import Any
 
 import numpy as np
@@ -324,35 +325,49 @@ def encode_telemetry(tm: Telemetry) -> bytes:
     return encode_columns(len(tm), canonical_columns(tm))
 
 
-def encode_columns(n: int, cols: dict[str, NDArray[Any]], runs: Runs | None = None) -> bytes:
+def encode_columns(
+    n: int,
+    cols: dict[str, NDArray[Any]],
+    runs: Runs | None = None,
+    pool: Executor | None = None,
+) -> bytes:
     """:func:`encode_telemetry` of the :func:`canonical_columns` of a pass of ``n`` rows
-    (``runs``: the mode runs, made here when None)."""
-    cctx = zstandard.ZstdCompressor(level=_ZSTD_LEVEL, write_checksum=True)
-    directory: list[bytes] = []
-    payloads: list[bytes] = []
-    for name, a in cols.items():
-        heads: list[int] = []
-        codec, k, order, planes, aux = 0, 0, 0, 0, 0
-        if name == "mode":
-            codec = _MODE_RLE
-            aux, raw = _encode_mode(a, runs)
-        elif name == "mtq":
-            codec = _BOOL
-            raw = np.packbits(a.astype(np.bool_)).tobytes()
-        else:
-            codec, k, order, planes, heads, raw = _encode_float(a.astype(np.float64, copy=False))
-        stored = cctx.compress(raw)
-        nm = name.encode("ascii")
-        directory.append(
-            struct.pack("<B", len(nm))
-            + nm
-            + _ENTRY.pack(codec, k, order, planes, aux, len(raw), len(stored))
-            + struct.pack(f"<{len(heads)}Q", *heads)
-        )
-        payloads.append(stored)
-    dir_bytes = b"".join(directory)
+    (``runs``: the mode runs, made here when None). ``pool``: the columns are encoded as its
+    tasks (side by side: the numpy work on whole columns and the compression release the GIL),
+    else one after the other; the bytes are the same either way."""
+    items = list(cols.items())
+    if pool is None:
+        encoded = [_encode_column(name, a, runs) for name, a in items]
+    else:
+        futures = [pool.submit(_encode_column, name, a, runs) for name, a in items]
+        encoded = [f.result() for f in futures]
+    dir_bytes = b"".join(entry for entry, _ in encoded)
     head = _HEADER.pack(MAGIC, FORMAT_VERSION, 0, len(cols), n, len(dir_bytes))
-    return head + dir_bytes + b"".join(payloads)
+    return head + dir_bytes + b"".join(stored for _, stored in encoded)
+
+
+def _encode_column(name: str, a: NDArray[Any], runs: Runs | None) -> tuple[bytes, bytes]:
+    """(directory entry, zstandard frame) of one canonical column."""
+    heads: list[int] = []
+    codec, k, order, planes, aux = 0, 0, 0, 0, 0
+    if name == "mode":
+        codec = _MODE_RLE
+        aux, raw = _encode_mode(a, runs)
+    elif name == "mtq":
+        codec = _BOOL
+        raw = np.packbits(a.astype(np.bool_)).tobytes()
+    else:
+        codec, k, order, planes, heads, raw = _encode_float(a.astype(np.float64, copy=False))
+    # a compressor per column: a ZstdCompressor must not be shared between threads
+    stored = zstandard.ZstdCompressor(level=_ZSTD_LEVEL, write_checksum=True).compress(raw)
+    nm = name.encode("ascii")
+    entry = (
+        struct.pack("<B", len(nm))
+        + nm
+        + _ENTRY.pack(codec, k, order, planes, aux, len(raw), len(stored))
+        + struct.pack(f"<{len(heads)}Q", *heads)
+    )
+    return entry, stored
 
 
 def _read_directory(blob: bytes) -> tuple[int, list[dict[str, Any]], int]:

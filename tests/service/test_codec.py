@@ -256,8 +256,8 @@ def test_housekeeping_columns_round_trip_and_version_1_still_loads() -> None:
 @pytest.mark.parametrize("seed", [3, 4])
 @pytest.mark.parametrize("full", [True, False])
 def test_encode_pass_gives_what_each_step_gives_alone(seed: int, full: bool) -> None:
-    """The upload's encoding (columns and mode runs made once, hash and tiles in a helper
-    thread beside the encoding) is byte for byte the separate steps' result."""
+    """The upload's encoding (columns and mode runs made once; hash, tiles and each column's
+    encoding as tasks of helper threads) is byte for byte the separate steps' result."""
     from app.services import summaries
     from app.services.passes import encode_pass
     from app.storage.codec import mode_runs
