@@ -64,6 +64,8 @@ class PreparedPass:
     body_hash: str | None = None
     #: the summary tiles of the samples (None: made by :func:`store_pass`)
     tiles: list[summaries.PassTiles] | None = None
+    #: the distinct mode labels, sorted (None: found by :func:`store_pass`)
+    modes: list[str] | None = None
 
     @property
     def start_unix(self) -> float:
@@ -139,7 +141,12 @@ def prepare_pass(
     check_mode_labels(tm, runs)
     blob, digest, tiles = encode_pass(tm, runs)
     return PreparedPass(
-        telemetry=tm, blob=blob, content_hash=digest, body_hash=body_hash, tiles=tiles
+        telemetry=tm,
+        blob=blob,
+        content_hash=digest,
+        body_hash=body_hash,
+        tiles=tiles,
+        modes=sorted(set(runs[0])),  # the labels of the mode runs: no pass over the samples
     )
 
 
@@ -272,7 +279,7 @@ def store_pass(
                 start_unix=prepared.start_unix,
                 end_unix=prepared.end_unix,
                 sample_count=len(tm),
-                modes=tm.modes_present,
+                modes=tm.modes_present if prepared.modes is None else prepared.modes,
                 columns=optional_columns(tm),
                 content_hash=prepared.content_hash,
                 body_hash=prepared.body_hash,

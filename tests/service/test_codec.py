@@ -278,3 +278,20 @@ def test_encode_pass_gives_what_each_step_gives_alone(seed: int, full: bool) -> 
         assert (a.level_s, a.modes, a.onboard_included) == (b.level_s, b.modes, b.onboard_included)
         assert a.tiles.tobytes() == b.tiles.tobytes()
     assert decode_telemetry(blob).equals(tm)
+
+
+def test_prepared_pass_modes_are_the_distinct_labels_sorted() -> None:
+    """The upload stores the modes found from its mode runs: those of a pass over every
+    sample (``Telemetry.modes_present``), for alternating runs and labels out of order."""
+    from app.services.passes import prepare_pass
+
+    labels = ["sun", "earth", "safe", "earth", "Z-mode", "sun", "earth"]
+    rows = [
+        f"{1_773_964_800 + i:.1f},{1000 + i},{-200 - i},{3000 + i},{labels[i // 5 % len(labels)]}"
+        for i in range(5 * len(labels) * 3)
+    ]
+    body = ("time,bx,by,bz,mode\n" + "\n".join(rows) + "\n").encode()
+    prepared = prepare_pass(
+        body, "text/csv", sensor_range_nT=1e5, quaternion_tolerance=1e-3, max_samples=10_000
+    )
+    assert prepared.modes == prepared.telemetry.modes_present == ["Z-mode", "earth", "safe", "sun"]
