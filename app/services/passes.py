@@ -8,7 +8,7 @@ writer (``BEGIN IMMEDIATE``); the unique constraint (spacecraft_id, content_hash
 and a racing identical upload that hits it is answered with the stored pass.
 
 An identical re-upload of the same bytes is recognised before any parsing: the route hashes the
-body while reading it (:func:`upload_hasher`, sha256 keyed with everything that decides the
+body while reading it (:func:`upload_hasher`, BLAKE3 keyed with everything that decides the
 parse: content type, validation limits, the rules' version) and :func:`pass_by_body_hash`
 finds the pass stored from those bytes. The same bytes under the same key parse to the same
 samples, so the answer is the one the full path would give (200 with the stored pass).
@@ -16,13 +16,13 @@ samples, so the answer is the one the full path would give (200 with the stored 
 
 from __future__ import annotations
 
-import hashlib
 import json
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
+import blake3
 import numpy as np
 from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
@@ -168,6 +168,14 @@ def encode_pass(tm: Telemetry, runs: Runs) -> tuple[bytes, str, list[summaries.P
 UPLOAD_RULES_VERSION = 1
 
 
+class BodyHasher(Protocol):
+    """What :func:`upload_hasher` returns: fed the body's bytes in order, then read."""
+
+    def update(self, data: bytes, /) -> object: ...
+
+    def hexdigest(self) -> str: ...
+
+
 def upload_hasher(
     content_type: str,
     *,
@@ -175,15 +183,18 @@ def upload_hasher(
     quaternion_tolerance: float,
     max_samples: int,
     max_decoded_bytes: int,
-) -> hashlib._Hash:
-    """A sha256 to feed the raw body (while it is read): its key (content type, validation
-    limits, rules version) comes first, so equal digests mean the same bytes parsed the same
-    way."""
+) -> BodyHasher:
+    """A BLAKE3 (256 bits) to feed the raw body while it is read (it releases the GIL: it
+    runs in a helper thread as the body arrives): its key (content type, validation limits,
+    rules version) comes first, so equal digests mean the same bytes parsed the same way.
+    Bodies stored with an earlier digest (SHA-256) are not matched: their re-upload is parsed
+    and then found by its content hash, the same answer."""
     key = (
-        f"magbias-upload {UPLOAD_RULES_VERSION}\n{content_type}\n{sensor_range_nT!r}\n"
+        f"magbias-upload blake3 {UPLOAD_RULES_VERSION}\n{content_type}\n{sensor_range_nT!r}\n"
         f"{quaternion_tolerance!r}\n{max_samples}\n{max_decoded_bytes}\n"
     )
-    return hashlib.sha256(key.encode("utf-8"))
+    hasher: BodyHasher = blake3.blake3(key.encode("utf-8"))
+    return hasher
 
 
 def pass_by_body_hash(

@@ -355,8 +355,8 @@ def test_body_reading_stops_at_the_limit() -> None:
 
 
 def test_body_hash_is_of_every_chunk_in_order() -> None:
-    """The hash fed in batches in a helper thread while the body arrives is the hash of the
-    body; a body refused midway leaves no batch running."""
+    """The hash fed chunk by chunk while the body arrives is the hash of the body; a body
+    refused midway is refused."""
     rng = np.random.default_rng(3)
     parts = [rng.bytes(int(n)) for n in rng.integers(1, 700_000, 40)]
     sent = iter(parts)
@@ -374,6 +374,51 @@ def test_body_hash_is_of_every_chunk_in_order() -> None:
     req = Request({"type": "http", "method": "POST", "path": "/", "headers": []}, receive)
     with pytest.raises(PayloadTooLargeError):
         asyncio.run(_read_body(req, 9 << 20, hasher=hashlib.sha256()))
+
+
+def test_upload_digest_is_blake3_of_its_key_and_the_body() -> None:
+    """The body digest: BLAKE3 (independent reference: the one-shot hash of key + body), 64 hex
+    digits (the column's width), different for another content type or limit."""
+    import blake3
+
+    from app.services.passes import upload_hasher
+
+    limits = dict(
+        sensor_range_nT=1e5, quaternion_tolerance=1e-3, max_samples=10, max_decoded_bytes=99
+    )
+    body = np.random.default_rng(5).bytes(3_000_000)
+    h = upload_hasher("text/csv", **limits)
+    for i in range(0, len(body), 65_536):
+        h.update(body[i : i + 65_536])
+    key = b"magbias-upload blake3 1\ntext/csv\n100000.0\n0.001\n10\n99\n"
+    assert h.hexdigest() == blake3.blake3(key + body).hexdigest()
+    assert len(h.hexdigest()) == 64
+    other = upload_hasher("application/json", **limits)
+    narrower = upload_hasher("text/csv", **{**limits, "sensor_range_nT": 9e4})
+    for g in (other, narrower):
+        g.update(body)
+        assert g.hexdigest() != h.hexdigest()
+
+
+def test_a_pass_stored_under_an_older_body_digest_is_found_by_content(
+    client: TestClient, app, sc, operator
+) -> None:
+    """A pass stored with a SHA-256 body digest (before BLAKE3): the same bytes again are
+    parsed, found by their content hash and answered 200 with that pass, nothing added."""
+    from sqlalchemy import update
+
+    from app.db.models import Pass
+
+    body = telemetry_csv(make_telemetry(n=30))
+    first = client.post(_url(sc), content=body, headers={**operator, **CSV})
+    assert first.status_code == 201, first.text
+    old = hashlib.sha256(b"magbias-upload 1\n" + body).hexdigest()
+    with app.state.sessionmaker() as s:
+        s.execute(update(Pass).where(Pass.id == first.json()["id"]).values(body_hash=old))
+        s.commit()
+    again = client.post(_url(sc), content=body, headers={**operator, **CSV})
+    assert again.status_code == 200 and again.json() == first.json()
+    assert table_counts(app)["passes"] == 1
 
 
 def test_more_samples_than_allowed_is_413(db_url: str, keys) -> None:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
 import logging
 import time
 from collections.abc import Callable
@@ -33,7 +32,7 @@ from app.services.upload_memory import Reservation, UploadMemoryBudget
 from app.telemetry_io import memory_bound
 
 if TYPE_CHECKING:
-    from hashlib import _Hash as Hasher
+    from app.services.passes import BodyHasher as Hasher
 
 router = APIRouter(prefix="/spacecraft/{spacecraft_id}/passes", tags=["passes"])
 _log = logging.getLogger("magbias.ingest")
@@ -80,15 +79,6 @@ _INVALID_PASS_EXAMPLE = {
 }
 
 
-#: bytes of body hashed at a time in a helper thread, while the next bytes arrive
-_HASH_BATCH_BYTES = 4 << 20
-
-
-def _update(hasher: Hasher, chunks: list[bytes]) -> None:
-    for c in chunks:
-        hasher.update(c)  # releases the GIL on large buffers: runs beside the event loop
-
-
 async def read_body_chunks(
     request: Request,
     limit: int,
@@ -99,8 +89,8 @@ async def read_body_chunks(
     Content-Length before reading anything, and by counting while streaming (stops reading
     early). ``reserve`` is called with the byte count to hold memory for: the Content-Length
     before reading, else the bytes received so far as they grow (it may raise to refuse the
-    body); ``hasher`` is fed every chunk in order, in a helper thread a few MB at a time
-    while the rest arrives (complete when this returns)."""
+    body); ``hasher`` is fed every chunk as it arrives, in this thread (BLAKE3 takes about
+    0.05 ms for a 256 KiB chunk, 0.012 s for 54 MB: no helper thread needed)."""
     declared = request.headers.get("content-length")
     if declared is not None:
         try:
@@ -118,33 +108,18 @@ async def read_body_chunks(
         if reserve is not None:
             reserve(n)
     chunks: list[bytes] = []
-    batch: list[bytes] = []
-    batch_bytes = total = 0
-    hashing: asyncio.Future[None] | None = None
-    try:
-        async for chunk in request.stream():
-            total += len(chunk)
-            if total > limit:
-                raise PayloadTooLargeError(
-                    f"the body exceeds the limit of {limit} bytes (MAGBIAS_MAX_UPLOAD_BYTES)"
-                )
-            if reserve is not None and declared is None:
-                reserve(total)
-            chunks.append(chunk)
-            if hasher is None:
-                continue
-            batch.append(chunk)
-            batch_bytes += len(chunk)
-            if batch_bytes >= _HASH_BATCH_BYTES:
-                if hashing is not None:
-                    await hashing  # in order: the previous batch first
-                hashing = asyncio.get_running_loop().run_in_executor(None, _update, hasher, batch)
-                batch, batch_bytes = [], 0
-    finally:
-        if hashing is not None:
-            await hashing
-    if hasher is not None:
-        _update(hasher, batch)
+    total = 0
+    async for chunk in request.stream():
+        total += len(chunk)
+        if total > limit:
+            raise PayloadTooLargeError(
+                f"the body exceeds the limit of {limit} bytes (MAGBIAS_MAX_UPLOAD_BYTES)"
+            )
+        if reserve is not None and declared is None:
+            reserve(total)
+        chunks.append(chunk)
+        if hasher is not None:
+            hasher.update(chunk)
     return chunks
 
 
