@@ -53,8 +53,10 @@ def _string(value: str) -> str:
     return json.dumps(value)
 
 
+@lru_cache(maxsize=65_536)
 def _created(value: dt.datetime) -> str:
-    """As unix_to_iso(created.timestamp()): UTC, milliseconds (truncated), ``Z``."""
+    """As unix_to_iso(created.timestamp()): UTC, milliseconds (truncated), ``Z``. Kept per
+    value: a history asks for the same rows' creation times again and again."""
     if value.tzinfo is not None:
         value = value.astimezone(dt.UTC).replace(tzinfo=None)
     return value.isoformat(timespec="milliseconds") + "Z"
