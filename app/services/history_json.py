@@ -1,14 +1,15 @@
 """The bias history as JSON text straight from the stored columns: the JSON columns (bias,
 sigma, valid axes, alert detail) are read as their stored text and spliced into the answer
-(made compact by the database), so a long history is neither decoded nor
-re-encoded value by value. The answer parses to the same document as the row-by-row
+(made compact by PostgreSQL; on SQLite, which runs in the server process, as stored: the
+same JSON with a space after its commas and colons), so a long history is neither decoded
+nor re-encoded value by value. The answer parses to the same document as the row-by-row
 rendering (app.services.estimates.estimate_summary), keys in the same order."""
 
 from __future__ import annotations
 
 import datetime as dt
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from functools import lru_cache
 from typing import Any
 
@@ -16,31 +17,39 @@ from sqlalchemy import DateTime, Text, cast, func, select, type_coerce
 from sqlalchemy.orm import Session
 
 from app.db.jobs_models import Estimate
+from app.db.session import is_postgres
 from calib_core import unix_to_iso
 
 
-def _text(column: Any) -> Any:
+def _compact(column: Any) -> Any:
     """The stored JSON text, compact (the stored values hold numbers, booleans, null and
     axis names, never a ", " or ": " inside a string): REPLACE runs in the database."""
     return func.replace(func.replace(cast(column, Text), ", ", ","), ": ", ":")
 
 
-_COLUMNS = (
-    Estimate.id,
-    Estimate.job_id,
-    Estimate.method,
-    Estimate.epoch_unix,
-    Estimate.valid_from_unix,
-    Estimate.valid_to_unix,
-    _text(Estimate.bias_nT),
-    _text(Estimate.sigma_nT),
-    _text(Estimate.valid_axes),
-    Estimate.accepted,
-    Estimate.alert,
-    _text(Estimate.alert_detail),
-    # the driver's datetime as it comes (naive UTC on SQLite), without the per-row decorator
-    type_coerce(Estimate.created_at, DateTime(timezone=True)),
-)
+def _columns(text: Callable[[Any], Any]) -> tuple[Any, ...]:
+    return (
+        Estimate.id,
+        Estimate.job_id,
+        Estimate.method,
+        Estimate.epoch_unix,
+        Estimate.valid_from_unix,
+        Estimate.valid_to_unix,
+        text(Estimate.bias_nT),
+        text(Estimate.sigma_nT),
+        text(Estimate.valid_axes),
+        Estimate.accepted,
+        Estimate.alert,
+        text(Estimate.alert_detail),
+        # the driver's datetime as it comes (naive UTC on SQLite), without the per-row decorator
+        type_coerce(Estimate.created_at, DateTime(timezone=True)),
+    )
+
+
+#: PostgreSQL: compact JSON made by the database server; SQLite: the stored text (REPLACE
+#: would run in this process: 1.5 of the 8 ms a year of history takes)
+_COLUMNS_PG = _columns(_compact)
+_COLUMNS_SQLITE = _columns(lambda column: cast(column, Text))
 
 
 @lru_cache(maxsize=65_536)
@@ -76,7 +85,8 @@ def _row(r: Sequence[Any]) -> str:
 
 def fetch(session: Session, where: Sequence[Any], limit: int | None) -> list[Any]:
     """The rows matching ``where`` as stored text, oldest first, at most ``limit``."""
-    q = select(*_COLUMNS).where(*where).order_by(Estimate.epoch_unix, Estimate.id)
+    columns = _COLUMNS_PG if is_postgres(session) else _COLUMNS_SQLITE
+    q = select(*columns).where(*where).order_by(Estimate.epoch_unix, Estimate.id)
     if limit is not None:
         q = q.limit(limit)
     return list(session.connection().execute(q).all())
