@@ -296,21 +296,7 @@ def current_bias(session: Session, spacecraft_id: int) -> dict[str, Any]:
 
 
 #: the columns a history row shows (never the full ``result``)
-_HISTORY_COLUMNS = (
-    Estimate.id,
-    Estimate.job_id,
-    Estimate.method,
-    Estimate.epoch_unix,
-    Estimate.valid_from_unix,
-    Estimate.valid_to_unix,
-    Estimate.bias_nT,
-    Estimate.sigma_nT,
-    Estimate.valid_axes,
-    Estimate.accepted,
-    Estimate.alert,
-    Estimate.alert_detail,
-    Estimate.created_at,
-)
+_HISTORY_COLUMNS = history_text.HISTORY_COLUMNS
 
 
 def _history_filter(

@@ -27,22 +27,36 @@ def _compact(column: Any) -> Any:
     return func.replace(func.replace(cast(column, Text), ", ", ","), ": ", ":")
 
 
+#: the columns a history row shows, in its order (never the full ``result``)
+HISTORY_COLUMNS = (
+    Estimate.id,
+    Estimate.job_id,
+    Estimate.method,
+    Estimate.epoch_unix,
+    Estimate.valid_from_unix,
+    Estimate.valid_to_unix,
+    Estimate.bias_nT,
+    Estimate.sigma_nT,
+    Estimate.valid_axes,
+    Estimate.accepted,
+    Estimate.alert,
+    Estimate.alert_detail,
+    Estimate.created_at,
+)
+_JSON_COLUMNS = frozenset({"bias_nT", "sigma_nT", "valid_axes", "alert_detail"})
+
+
 def _columns(text: Callable[[Any], Any]) -> tuple[Any, ...]:
-    return (
-        Estimate.id,
-        Estimate.job_id,
-        Estimate.method,
-        Estimate.epoch_unix,
-        Estimate.valid_from_unix,
-        Estimate.valid_to_unix,
-        text(Estimate.bias_nT),
-        text(Estimate.sigma_nT),
-        text(Estimate.valid_axes),
-        Estimate.accepted,
-        Estimate.alert,
-        text(Estimate.alert_detail),
-        # the driver's datetime as it comes (naive UTC on SQLite), without the per-row decorator
-        type_coerce(Estimate.created_at, DateTime(timezone=True)),
+    """:data:`HISTORY_COLUMNS` with the JSON ones as ``text`` of them, and the creation time
+    as the driver's datetime as it comes (naive UTC on SQLite), without the per-row
+    decorator."""
+    return tuple(
+        text(c)
+        if c.key in _JSON_COLUMNS
+        else type_coerce(c, DateTime(timezone=True))
+        if c.key == "created_at"
+        else c
+        for c in HISTORY_COLUMNS
     )
 
 
