@@ -18,7 +18,7 @@ from app.api.deps import install_auth_first
 from app.api.middleware import RequestContextMiddleware
 from app.api.router import API_PREFIX, API_ROUTERS, OPENAPI_TAGS, metrics_router, root_router
 from app.db.migrate import head_revision
-from app.db.session import engine_for, make_sessionmaker
+from app.db.session import engine_for, make_read_sessionmaker, make_sessionmaker
 from app.services.upload_memory import UploadMemoryBudget, default_budget_bytes
 from app.settings import Settings, get_settings
 from app.ui import install as install_ui
@@ -81,6 +81,7 @@ def create_app(
     app.state.settings = settings
     app.state.engine = engine
     app.state.sessionmaker = make_sessionmaker(engine)
+    app.state.read_sessionmaker = make_read_sessionmaker(engine)
     app.state.head_revision = head_revision()
     app.state.upload_memory = UploadMemoryBudget(
         settings.upload_memory_bytes or default_budget_bytes()

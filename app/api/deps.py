@@ -46,6 +46,12 @@ def get_sessionmaker(request: Request) -> sessionmaker[Session]:
     return factory
 
 
+def get_read_sessionmaker(request: Request) -> sessionmaker[Session]:
+    """Sessions for reads only (app.db.session.make_read_sessionmaker)."""
+    factory: sessionmaker[Session] = request.app.state.read_sessionmaker
+    return factory
+
+
 async def _settings_dep(request: Request) -> Settings:
     settings: Settings = request.app.state.settings
     return settings
@@ -53,6 +59,10 @@ async def _settings_dep(request: Request) -> Settings:
 
 async def _sessionmaker_dep(request: Request) -> sessionmaker[Session]:
     return get_sessionmaker(request)
+
+
+async def _read_sessionmaker_dep(request: Request) -> sessionmaker[Session]:
+    return get_read_sessionmaker(request)
 
 
 _READ_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
@@ -88,6 +98,8 @@ async def get_open_session(request: Request) -> AsyncIterator[Session]:
 
 SettingsDep = Annotated[Settings, Depends(_settings_dep)]
 SessionFactoryDep = Annotated[sessionmaker[Session], Depends(_sessionmaker_dep)]
+#: sessions for an endpoint that only reads (autocommit on PostgreSQL: one round trip a query)
+ReadSessionFactoryDep = Annotated[sessionmaker[Session], Depends(_read_sessionmaker_dep)]
 #: a session without a caller (readiness)
 OpenSessionDep = Annotated[Session, Depends(get_open_session)]
 
@@ -113,7 +125,9 @@ async def _authenticate(request: Request, key: str | None) -> Principal:
     found = cache.get(key)
     if found is not None:
         return found
-    return await run_in_threadpool(authenticate_request, get_sessionmaker(request), key, cache)
+    return await run_in_threadpool(
+        authenticate_request, get_sessionmaker(request), key, cache, get_read_sessionmaker(request)
+    )
 
 
 CurrentPrincipal = Annotated[Principal, Depends(current_principal)]
@@ -221,7 +235,9 @@ class CallerInThread:
         found = getattr(request.state, "principal", None)
         if not isinstance(found, Principal):
             cache: KeyCache = request.app.state.key_cache
-            found = authenticate_request(get_sessionmaker(request), self.key, cache)
+            found = authenticate_request(
+                get_sessionmaker(request), self.key, cache, get_read_sessionmaker(request)
+            )
             request.state.principal = found
         require(found, self.role)
         scopes.check_path(found, request.path_params)

@@ -205,19 +205,24 @@ class KeyCache:
 
 
 def authenticate_request(
-    factory: sessionmaker[Session], key: str | None, cache: KeyCache | None = None
+    factory: sessionmaker[Session],
+    key: str | None,
+    cache: KeyCache | None = None,
+    read_factory: sessionmaker[Session] | None = None,
 ) -> Principal:
     """:func:`authenticate` in a short connection of its own, recording the key's last use.
 
     One query (the key joined with its spacecraft), unless ``cache`` holds the key; see
-    :class:`KeyCache` for when a revocation takes effect."""
+    :class:`KeyCache` for when a revocation takes effect. ``read_factory``: sessions for the
+    lookup (app.db.session.make_read_sessionmaker; default ``factory``, which records the
+    use)."""
     if not key:
         raise UnauthorizedError("an API key is required: send 'Authorization: Bearer <key>'")
     if cache is not None and (hit := cache.get(key)) is not None:
         return hit
     generation = _generation[0]  # before the read: a revocation committed after it discards it
     digest = hash_key(key)
-    with factory() as session:
+    with (read_factory or factory)() as session:
         rows = session.connection().execute(_KEY_QUERY, {"key_sha256": digest}).all()
     if not rows or rows[0].revoked_at is not None:
         raise UnauthorizedError("unknown or revoked API key")

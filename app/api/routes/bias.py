@@ -16,7 +16,7 @@ from app.api.caching import (
     model_ordered,
     rendered_cache,
 )
-from app.api.deps import SessionFactoryDep, ViewerInThread
+from app.api.deps import ReadSessionFactoryDep, ViewerInThread
 from app.api.params import parse_time
 from app.api.problems import problem_responses
 from app.api.schemas import CurrentBias, HistoryRow
@@ -53,7 +53,7 @@ _HISTORY_CSV = (
     },
 )
 def current_bias(
-    spacecraft_id: Id, request: Request, factory: SessionFactoryDep, caller: ViewerInThread
+    spacecraft_id: Id, request: Request, factory: ReadSessionFactoryDep, caller: ViewerInThread
 ) -> Response:
     caller.check()
     with factory() as session:
@@ -104,7 +104,7 @@ def _cursor(value: str | None) -> tuple[float, int] | None:
 def bias_history(
     spacecraft_id: Id,
     request: Request,
-    factory: SessionFactoryDep,
+    factory: ReadSessionFactoryDep,
     caller: ViewerInThread,
     from_: Annotated[str | None, Query(alias="from", description="ISO 8601 or Unix s")] = None,
     to: Annotated[str | None, Query(description="ISO 8601 or Unix seconds")] = None,
