@@ -11,6 +11,8 @@ a few magnetorquer flags), uploads them in one POST and prints:
   upload over HTTP to pyarrow's parse of the same CSV alone (``pyarrow.csv.read_csv``, in this
   process, just before), the same for the same samples as Parquet (``pyarrow.parquet
   .read_table``), and an identical re-upload of the same bytes to the new upload,
+- the CPU seconds of each new upload in the server process (``/proc``) beside those of
+  pyarrow's parse (all its threads, in this process): the bound of a 2-core machine,
 - the in-process cost of each service step (parse, encode, hash) for the same body.
 
 Targets: >= 500,000 samples/s, <= 16 bytes/sample; CSV and Parquet <= 3x pyarrow; identical
@@ -152,19 +154,33 @@ def _mid(xs: list[float]) -> float:
     return sorted(xs)[len(xs) // 2]
 
 
+def _server_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far (/proc/<pid>/stat, 10 ms ticks)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def _upload(
-    conn: http.client.HTTPConnection, jh: dict, key: str, body: bytes, ctype: str, rows: int
-) -> tuple[float, float, int]:
+    conn: http.client.HTTPConnection,
+    jh: dict,
+    key: str,
+    body: bytes,
+    ctype: str,
+    rows: int,
+    server_pid: int,
+) -> tuple[float, float, int, float]:
     """A new spacecraft, a new upload of ``body`` (201) and an identical re-upload (200):
-    (seconds new, seconds again, stored bytes)."""
+    (seconds new, seconds again, stored bytes, server CPU seconds of the new upload)."""
     sc = {"name": f"BENCH-{os.getpid()}-{time.time_ns()}", "norad_id": 25544, "tle": TLE}
     st, raw = _request(conn, "POST", "/api/v1/spacecraft", json.dumps(sc).encode(), jh)
     assert st == 201, raw
     url = f"/api/v1/spacecraft/{json.loads(raw)['id']}/passes"
     op = {"Authorization": f"Bearer {key}", "Content-Type": ctype}
+    cpu0 = _server_cpu_s(server_pid)
     t0 = time.perf_counter()
     st, raw = _request(conn, "POST", url, body, op)
     new_s = time.perf_counter() - t0
+    cpu_s = _server_cpu_s(server_pid) - cpu0
     assert st == 201, raw[:2000]
     p = json.loads(raw)
     assert p["samples"] == rows
@@ -172,7 +188,7 @@ def _upload(
     st, again = _request(conn, "POST", url, body, op)
     again_s = time.perf_counter() - t0
     assert st == 200 and json.loads(again) == p, again[:2000]
-    return new_s, again_s, int(p["stored_bytes"])
+    return new_s, again_s, int(p["stored_bytes"]), cpu_s
 
 
 def _rounds(
@@ -183,27 +199,32 @@ def _rounds(
     parquet: bytes,
     rows: int,
     repeat: int,
+    server_pid: int,
 ) -> list[dict[str, float]]:
     """Per round, side by side: pyarrow's CSV parse, the CSV uploads, pyarrow's Parquet read,
-    the Parquet uploads (seconds)."""
+    the Parquet uploads (seconds; ``*_cpu``: CPU seconds of pyarrow's parse, in this process,
+    and of the server for the new upload)."""
     out = []
+    pq_type = "application/vnd.apache.parquet"
     for i in range(repeat):
         r: dict[str, float] = {}
-        t0 = time.perf_counter()
-        pacsv.read_csv(pa.BufferReader(body))
-        r["pa_csv"] = time.perf_counter() - t0
-        r["csv"], r["csv_again"], stored = _upload(conn, jh, key, body, "text/csv", rows)
-        t0 = time.perf_counter()
-        pq.read_table(pa.BufferReader(parquet))
-        r["pa_pq"] = time.perf_counter() - t0
-        pq_type = "application/vnd.apache.parquet"
-        r["pq"], r["pq_again"], _ = _upload(conn, jh, key, parquet, pq_type, rows)
-        r["stored"] = stored
+        for name, data, ctype, read in (
+            ("csv", body, "text/csv", lambda b: pacsv.read_csv(pa.BufferReader(b))),
+            ("pq", parquet, pq_type, lambda b: pq.read_table(pa.BufferReader(b))),
+        ):
+            c0, t0 = time.process_time(), time.perf_counter()
+            read(data)
+            r[f"pa_{name}"] = time.perf_counter() - t0
+            r[f"pa_{name}_cpu"] = time.process_time() - c0
+            new_s, again_s, stored, cpu_s = _upload(conn, jh, key, data, ctype, rows, server_pid)
+            r[name], r[f"{name}_again"], r[f"{name}_cpu"] = new_s, again_s, cpu_s
+            if name == "csv":
+                r["stored"] = stored
         print(
             f"round {i + 1}: CSV {r['csv']:.3f} s ({rows / r['csv']:,.0f} samples/s; pyarrow "
             f"{r['pa_csv']:.3f} s; identical again {r['csv_again']:.3f} s), Parquet "
             f"{r['pq']:.3f} s (pyarrow {r['pa_pq']:.3f} s; again {r['pq_again']:.3f} s), "
-            f"stored {stored / rows:.2f} B/sample"
+            f"stored {r['stored'] / rows:.2f} B/sample"
         )
         out.append(r)
     return out
@@ -284,7 +305,7 @@ def main() -> int:
             )
             assert st == 201, raw
             key = json.loads(raw)["key"]
-            rows = _rounds(conn, jh, key, body, parquet, args.rows, args.repeat)
+            rows = _rounds(conn, jh, key, body, parquet, args.rows, args.repeat, proc.pid)
             p_stored = rows[-1]["stored"]
             rates = [args.rows / r["csv"] for r in rows]
             print(
@@ -302,6 +323,14 @@ def main() -> int:
                 print(
                     f"RATIO {label}: min {min(ratios):.2f} median {_mid(ratios):.2f} "
                     f"max {max(ratios):.2f} (target {target})"
+                )
+            for label, key_ in (("CSV", "csv"), ("Parquet", "pq")):
+                server = [r[f"{key_}_cpu"] for r in rows]
+                ref = [r[f"pa_{key_}_cpu"] for r in rows]
+                print(
+                    f"CPU {label}: server per new upload min {min(server):.2f} median "
+                    f"{_mid(server):.2f} max {max(server):.2f} s; pyarrow's parse min "
+                    f"{min(ref):.3f} median {_mid(ref):.3f} max {max(ref):.3f} s"
                 )
             for line in (Path(tmp) / "serve.err").read_text().splitlines():
                 if '"magbias.ingest"' in line:
