@@ -57,6 +57,25 @@ class IgrfSplines:
             out[a:b] = igrf_teme(r_km[a:b], t[a:b]) if spline is None else spline(t[a:b])
         return out
 
+    def at(self, t: FloatArray, r_km: FloatArray) -> FloatArray:
+        """The field (n, 3) at any samples (t, r): from the spline of the stretch holding t
+        (interpolation, never extrapolation), else synthesised at (t, r); NaN where r is not
+        finite."""
+        out = np.full((t.size, 3), np.nan)
+        s = np.searchsorted(self.first_unix, t, side="right") - 1
+        inside = (s >= 0) & (t <= self.last_unix[np.maximum(s, 0)])
+        inside &= np.isfinite(r_km).all(axis=1)
+        direct = np.isfinite(r_km).all(axis=1) & ~inside
+        for j, spline in enumerate(self.splines):
+            k = np.flatnonzero(inside & (s == j))
+            if spline is None:
+                direct[k] = True
+            elif k.size:
+                out[k] = spline(t[k])
+        if direct.any():
+            out[direct] = igrf_teme(r_km[direct], t[direct])
+        return out
+
     def at_blocks(
         self, t_first: FloatArray, t_last: FloatArray, t_mean: FloatArray, var_s2: FloatArray
     ) -> tuple[FloatArray, FloatArray, FloatArray, BoolArray]:

@@ -10,7 +10,9 @@ Everything is computed once per estimation, vectorised over all samples, and cac
   with a cubic spline per contiguous stretch (:mod:`calib_core._block_reference`): the field seen
   from LEO varies on the scale of minutes, so at 10 s spacing the interpolation error is below
   0.01 nT while a day of 10 Hz data needs 100x fewer field syntheses. The companion estimators
-  evaluate the splines at their block means only (:meth:`Context.block_reference`).
+  evaluate the splines at their block means only (:meth:`Context.block_reference`);
+  ``orbit_geometry``'s checks (field-proportional errors, residual RMS) at their samples
+  (:meth:`Context.b_ref_mag_at`), so ``estimate_all`` synthesises the field once.
 
 Degree-independent reductions (block means, windows) are kept in :meth:`Context.memo`, shared by
 the contexts :meth:`Context.with_config` makes, so ``poly_degree: "auto"`` reduces the data once.
@@ -39,7 +41,6 @@ from .frames import (
     quat_to_rows_body_to_eci,
     sun_pointing_rows,
 )
-from .igrf import igrf_teme
 from .selection import GeomagneticIndices, Selection, select_quiet
 from .sun import sun_unit_teme
 from .telemetry import Telemetry
@@ -425,11 +426,12 @@ class Context:
     def b_ref_mag_at(
         self, idx: NDArray[np.intp], eci: FloatArray | None = None, rows: FloatArray | None = None
     ) -> FloatArray:
-        """IGRF-14 in the magnetometer frame at a subset of samples (computed directly; ``eci``
-        and ``rows``: the field in ECI and :meth:`attitude_rows_at` at them, when already
-        computed)."""
+        """IGRF-14 in the magnetometer frame at a subset of samples (from :attr:`igrf_field`,
+        the splines the companions share: within 0.01 nT of a synthesis at each sample;
+        ``eci`` and ``rows``: the field in ECI and :meth:`attitude_rows_at` at them, when
+        already computed)."""
         if eci is None:
-            eci = igrf_teme(self.r_km[idx], self.t[idx])
+            eci = self.igrf_field.at(self.t[idx], self.r_km[idx])
         body = matvec(self.attitude_rows_at(idx) if rows is None else rows, eci)
         return np.asarray(body @ self.mount, dtype=np.float64)
 

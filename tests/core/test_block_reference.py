@@ -77,6 +77,29 @@ def test_block_rate_reference_matches_sample_by_sample_means(
     np.testing.assert_allclose(fast.b_body_nT, exact.b_body_nT, rtol=0, atol=0.15)
 
 
+def test_splines_at_any_samples_match_a_synthesis_at_each() -> None:
+    """``IgrfSplines.at`` (orbit_geometry's checks of the field-proportional errors and its
+    residual RMS read IGRF-14 through it) against ppigrf-checked ``igrf_teme`` at every
+    sample: within 0.01 nT inside the splined stretches (measured: 0.0002 nT), exactly
+    the synthesis outside them, NaN without a position."""
+    from calib_core.igrf import igrf_teme
+
+    sim = _sim("earth")
+    ctx = Context(sim.telemetry, [sim.tle], EstimationConfig.from_dict({}))
+    rng = np.random.default_rng(7)
+    idx = np.sort(rng.choice(ctx.n, 5000, replace=False))
+    t, r = ctx.t[idx], ctx.r_km[idx]
+    got = ctx.igrf_field.at(t, r)
+    direct = igrf_teme(r, t)
+    assert np.max(np.abs(got - direct)) < 0.01
+    # a time past the last stretch is synthesised, a sample without a position is NaN
+    late_t = np.array([float(ctx.t[-1]) + 600.0])
+    late = ctx.igrf_field.at(late_t, r[-1:])
+    np.testing.assert_array_equal(late, igrf_teme(r[-1:], late_t))
+    lost = ctx.igrf_field.at(t[:1], np.full((1, 3), np.nan))
+    assert np.isnan(lost).all()
+
+
 @pytest.mark.parametrize("method", ["twostep", "attitude_ls"])
 def test_estimates_at_the_block_rate_equal_sample_by_sample_ones(
     method: str, monkeypatch: pytest.MonkeyPatch

@@ -55,8 +55,9 @@ def test_estimate_all_shares_one_geometry(per_mode: bool, monkeypatch: pytest.Mo
         assert np.array_equal(shared.bias_nT, alone.bias_nT, equal_nan=True), method
         assert np.array_equal(shared.sigma_nT, alone.sigma_nT, equal_nan=True), method
         assert shared.to_dict() == alone.to_dict(), method
-    # each method alone computed its own (orbit_geometry needs no IGRF grid)
-    assert calls["propagate"] == 4 and calls["igrf"] == 3
+    # each method alone computed its own (orbit_geometry's IGRF grid serves its checks of the
+    # field-proportional errors and its residual RMS)
+    assert calls["propagate"] == 4 and calls["igrf"] == 4
 
 
 @pytest.mark.parametrize("per_mode", [False, True])
