@@ -14,7 +14,14 @@ import pytest
 
 import calib_core.context as context_mod
 import calib_core.orbit_geometry as og_mod
-from calib_core import EstimationConfig, Simulation, SimulationSpec, estimate, schedule_for
+from calib_core import (
+    EstimationConfig,
+    Simulation,
+    SimulationSpec,
+    estimate,
+    igrf_teme,
+    schedule_for,
+)
 from calib_core import simulate as run_simulation
 from calib_core._block_reference import IgrfSplines
 from calib_core.context import Context
@@ -82,8 +89,6 @@ def test_splines_at_any_samples_match_a_synthesis_at_each() -> None:
     residual RMS read IGRF-14 through it) against ppigrf-checked ``igrf_teme`` at every
     sample: within 0.01 nT inside the splined stretches (measured: 0.0002 nT), exactly
     the synthesis outside them, NaN without a position."""
-    from calib_core.igrf import igrf_teme
-
     sim = _sim("earth")
     ctx = Context(sim.telemetry, [sim.tle], EstimationConfig.from_dict({}))
     rng = np.random.default_rng(7)
