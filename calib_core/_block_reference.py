@@ -47,25 +47,27 @@ class IgrfSplines:
 
     first_unix: FloatArray  # (S,)
     last_unix: FloatArray  # (S,)
-    bounds: NDArray[np.intp]  # (S, 2) sample range [a, b) of each stretch in the build arrays
     splines: tuple[CubicSpline | None, ...]
 
-    def values(self, t: FloatArray, r_km: FloatArray) -> FloatArray:
-        """The field (n, 3) at the samples the splines were built from."""
-        out = np.empty((t.size, 3))
-        for (a, b), spline in zip(self.bounds, self.splines, strict=True):
-            out[a:b] = igrf_teme(r_km[a:b], t[a:b]) if spline is None else spline(t[a:b])
-        return out
+    def _stretch_of(
+        self, t_first: FloatArray, t_last: FloatArray
+    ) -> tuple[NDArray[np.intp], BoolArray]:
+        """The stretch of each span [t_first, t_last] (by its start) and whether the span lies
+        inside it."""
+        s = np.searchsorted(self.first_unix, t_first, side="right") - 1
+        inside = (s >= 0) & (t_last <= self.last_unix[np.maximum(s, 0)])
+        return s, np.asarray(inside, dtype=bool)
 
     def at(self, t: FloatArray, r_km: FloatArray) -> FloatArray:
         """The field (n, 3) at any samples (t, r): from the spline of the stretch holding t
         (interpolation, never extrapolation), else synthesised at (t, r); NaN where r is not
-        finite."""
+        finite. At the samples the splines were built from, each stretch's spline or, for a
+        stretch without one, the synthesis."""
         out = np.full((t.size, 3), np.nan)
-        s = np.searchsorted(self.first_unix, t, side="right") - 1
-        inside = (s >= 0) & (t <= self.last_unix[np.maximum(s, 0)])
-        inside &= np.isfinite(r_km).all(axis=1)
-        direct = np.isfinite(r_km).all(axis=1) & ~inside
+        placed = np.isfinite(r_km).all(axis=1)
+        s, inside = self._stretch_of(t, t)
+        inside &= placed
+        direct = placed & ~inside
         for j, spline in enumerate(self.splines):
             k = np.flatnonzero(inside & (s == j))
             if spline is None:
@@ -86,8 +88,7 @@ class IgrfSplines:
         b = np.full((K, 3), np.nan)
         rate = np.full((K, 3), np.nan)
         h2 = np.full(K, np.nan)
-        s = np.searchsorted(self.first_unix, t_first, side="right") - 1
-        inside = (s >= 0) & (t_last <= self.last_unix[np.maximum(s, 0)])
+        s, inside = self._stretch_of(t_first, t_last)
         for j, spline in enumerate(self.splines):
             if spline is None:
                 continue
@@ -113,7 +114,7 @@ def igrf_splines(t: FloatArray, r_km: FloatArray) -> IgrfSplines:
     def whole() -> IgrfSplines:
         one = np.array([t[0] if n else np.nan])
         last = np.array([t[-1] if n else np.nan])
-        return IgrfSplines(one, last, np.array([[0, n]], dtype=np.intp), (None,))
+        return IgrfSplines(one, last, (None,))
 
     if n < 64:
         return whole()
@@ -142,7 +143,6 @@ def igrf_splines(t: FloatArray, r_km: FloatArray) -> IgrfSplines:
     return IgrfSplines(
         first_unix=t[starts],
         last_unix=t[ends - 1],
-        bounds=np.stack([starts, ends], axis=1).astype(np.intp),
         splines=tuple(splines),
     )
 

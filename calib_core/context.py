@@ -382,7 +382,7 @@ class Context:
         idx = np.flatnonzero(self.ephemeris_ok)
         if idx.size == 0:
             return out
-        out[idx] = self.igrf_field.values(self.t[idx], self.r_km[idx])
+        out[idx] = self.igrf_field.at(self.t[idx], self.r_km[idx])
         return out
 
     def companion_blocks(self, max_rate_Hz: float, attitude: bool) -> Blocks:
@@ -475,7 +475,7 @@ def _igrf_splines(t: FloatArray, r_km: FloatArray) -> IgrfSplines:
 
 def _igrf_interpolated(t: FloatArray, r_km: FloatArray) -> FloatArray:
     """IGRF at (t, r) via a <= 10 s grid and cubic splines per contiguous stretch."""
-    return igrf_splines(t, r_km).values(t, r_km)
+    return igrf_splines(t, r_km).at(t, r_km)
 
 
 def reference_field_mag_nT(
