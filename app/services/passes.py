@@ -146,7 +146,7 @@ def prepare_pass(
         content_hash=digest,
         body_hash=body_hash,
         tiles=tiles,
-        modes=sorted(set(runs[0])),  # the labels of the mode runs: no pass over the samples
+        modes=sorted(runs[0]),  # the distinct labels of the mode runs: no pass over the samples
     )
 
 
