@@ -151,16 +151,17 @@ def prepare_pass(
 
 
 def encode_pass(tm: Telemetry, runs: Runs) -> tuple[bytes, str, list[summaries.PassTiles]]:
-    """(blob, content hash, summary tiles) of a pass: the canonical columns made once; the
-    hash and the tiles, and each column's encoding, as tasks of two helper threads (hashing,
-    the numpy work on whole columns and the compression release the GIL: 0.12 s -> 0.08 s
-    for a 10 Hz day, the blob byte for byte that of :func:`encode_telemetry`)."""
-    n, cols = len(tm), canonical_columns(tm)
+    """(blob, content hash, summary tiles) of a pass: the canonical columns made once (the
+    copies of the (n, 3) groups' columns), the hash, the tiles and each column's encoding, all
+    as tasks of two helper threads (copying, hashing, the numpy work on whole columns and the
+    compression release the GIL), the blob byte for byte that of :func:`encode_telemetry`."""
+    n = len(tm)
     with ThreadPoolExecutor(2, thread_name_prefix="magbias-encode") as helper:
-        side = helper.submit(lambda: (hash_columns(n, cols, runs), summaries.compute(tm, runs)))
+        tiles = helper.submit(summaries.compute, tm, runs)
+        cols = canonical_columns(tm, pool=helper)
+        digest = helper.submit(hash_columns, n, cols, runs)
         blob = encode_columns(n, cols, runs, pool=helper)
-        digest, tiles = side.result()
-    return blob, digest, tiles
+        return blob, digest.result(), tiles.result()
 
 
 #: version of the parse and validation rules in :func:`upload_hasher`'s key: bump it when a

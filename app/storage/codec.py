@@ -91,10 +91,10 @@ _U64 = np.dtype("<u8")
 # the telemetry's columns
 
 
-def canonical_columns(tm: Telemetry) -> dict[str, NDArray[Any]]:
+def canonical_columns(tm: Telemetry, pool: Executor | None = None) -> dict[str, NDArray[Any]]:
     """The present columns of ``tm`` by pass-format name, in canonical order (``ALL_COLUMNS``),
     contiguous: what :func:`encode_columns` and :func:`hash_columns` read (make them once
-    for both)."""
+    for both). ``pool``: the copies of the (n, k) groups' columns are made as its tasks."""
     out: dict[str, NDArray[Any]] = {"time": tm.time_unix}
     for j, c in enumerate(("bx", "by", "bz")):
         out[c] = tm.b_nT[:, j]
@@ -114,9 +114,12 @@ def canonical_columns(tm: Telemetry) -> dict[str, NDArray[Any]]:
     if tm.onboard_bias_nT is not None:
         for j, c in enumerate(ONBOARD_COLUMNS):
             out[c] = tm.onboard_bias_nT[:, j]
-    ordered = {c: np.ascontiguousarray(out[c]) for c in ALL_COLUMNS if c in out}
-    ordered.update({k: np.ascontiguousarray(tm.hk[k]) for k in sorted(tm.hk)})
-    return ordered
+    names = [c for c in ALL_COLUMNS if c in out] + sorted(tm.hk)
+    arrays = [out[c] if c in out else tm.hk[c] for c in names]
+    if pool is None:
+        return {c: np.ascontiguousarray(a) for c, a in zip(names, arrays, strict=True)}
+    copies = [pool.submit(np.ascontiguousarray, a) for a in arrays]
+    return {c: f.result() for c, f in zip(names, copies, strict=True)}
 
 
 def _telemetry(cols: dict[str, NDArray[Any]], n: int) -> Telemetry:
@@ -168,7 +171,9 @@ def mode_runs(mode: NDArray[np.str_]) -> Runs:
 
 def _zigzag(d: NDArray[np.uint64]) -> NDArray[np.uint64]:
     s = d.view(np.int64)
-    return ((s << np.int64(1)) ^ (s >> np.int64(63))).view(np.uint64)
+    z = np.left_shift(s, np.int64(1))
+    z ^= np.right_shift(s, np.int64(63))
+    return z.view(np.uint64)
 
 
 def _unzigzag(z: NDArray[np.uint64]) -> NDArray[np.uint64]:
@@ -197,7 +202,7 @@ def _diff_cost(u: NDArray[np.uint64], order: int) -> float:
     return total / count if count else 0.0
 
 
-def _pack_ints(u: NDArray[np.uint64]) -> tuple[int, int, list[int], bytes]:
+def _pack_ints(u: NDArray[np.uint64]) -> tuple[int, int, list[int], bytes | memoryview]:
     """(order, planes, heads, shuffled bytes) of a uint64 column."""
     n = u.shape[0]
     orders = [o for o in (0, 1, 2) if o < max(n, 1)]
@@ -208,11 +213,12 @@ def _pack_ints(u: NDArray[np.uint64]) -> tuple[int, int, list[int], bytes]:
     for _ in range(order):
         heads.append(int(d[0]))
         d = d[1:] - d[:-1]
-    z = _zigzag(np.ascontiguousarray(d))
+    z = _zigzag(np.ascontiguousarray(d)).astype(_U64, copy=False)
     top = int(z.max()) if z.size else 0
     planes = (top.bit_length() + 7) // 8
-    data = np.ascontiguousarray(z.astype(_U64).view(np.uint8).reshape(-1, 8)[:, :planes].T)
-    return order, planes, heads, data.tobytes()
+    data = np.empty((planes, z.size), dtype=np.uint8)
+    data[...] = z.view(np.uint8).reshape(-1, 8)[:, :planes].T
+    return order, planes, heads, data.reshape(-1).data
 
 
 def _unpack_ints(raw: bytes, n: int, order: int, planes: int, heads: list[int]) -> Any:
@@ -235,11 +241,12 @@ def _unpack_ints(raw: bytes, n: int, order: int, planes: int, heads: list[int]) 
 
 def _decimal_digits(v: NDArray[np.float64]) -> tuple[int, NDArray[np.int64]] | None:
     """Smallest k <= 9 with v == float(m) / 10**k bit for bit for integers m, and m."""
-    if v.size == 0 or not np.all(np.isfinite(v)):
+    if v.size == 0:
         return None
-    vmax = float(np.max(np.abs(v)))
+    vmax = max(float(np.max(v)), -float(np.min(v)))  # NaN or inf: not finite, no decimals
+    if not np.isfinite(vmax):
+        return None
     probe = v[:: max(1, v.size // 512)][:512]
-    bits = v.view(np.uint64)
     with np.errstate(all="ignore"):
         for k in range(_MAX_DECIMALS + 1):
             scale = 10.0**k
@@ -248,13 +255,18 @@ def _decimal_digits(v: NDArray[np.float64]) -> tuple[int, NDArray[np.int64]] | N
             pm = np.rint(probe * scale)
             if not np.array_equal((pm / scale).view(np.uint64), probe.view(np.uint64)):
                 continue
-            m = np.rint(v * scale).astype(np.int64)
-            if np.array_equal((m.astype(np.float64) / scale).view(np.uint64), bits):
+            f = np.multiply(v, scale)
+            np.rint(f, out=f)
+            m = f.astype(np.int64)
+            np.divide(m, scale, out=f)  # back to float64, in the same buffer
+            if np.array_equal(f.view(np.uint64), v.view(np.uint64)):
                 return k, m
     return None
 
 
-def _encode_float(v: NDArray[np.float64]) -> tuple[int, int, int, int, list[int], bytes]:
+def _encode_float(
+    v: NDArray[np.float64],
+) -> tuple[int, int, int, int, list[int], bytes | memoryview]:
     dec = _decimal_digits(v)
     if dec is not None:
         k, m = dec
@@ -350,6 +362,7 @@ def _encode_column(name: str, a: NDArray[Any], runs: Runs | None) -> tuple[bytes
     """(directory entry, zstandard frame) of one canonical column."""
     heads: list[int] = []
     codec, k, order, planes, aux = 0, 0, 0, 0, 0
+    raw: bytes | memoryview
     if name == "mode":
         codec = _MODE_RLE
         aux, raw = _encode_mode(a, runs)
