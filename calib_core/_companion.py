@@ -205,11 +205,17 @@ D_SIGNIFICANT = 3.0
 def with_model_check(fit: Fit, full: Fit) -> Fit:
     """Model-adequacy check of a bias-only fit against the same fit with D.
 
-    If any term of D (or of the rotation omega, when the check fits one) is significant (more
-    than ``D_SIGNIFICANT`` sigmas from zero), the bias-only model omits a real
-    scale/non-orthogonality (or alignment) error that its bias absorbs; the
-    change of each bias component between the two fits is then added in quadrature to its
-    variance (a wrong model must not report the precision of a right one).
+    The change of each bias component between the two fits is added in quadrature to its
+    variance (a wrong model must not report the precision of a right one). A real sensor
+    always has some scale/non-orthogonality (and alignment) error, which a bias-only fit
+    absorbs into its bias; the change is that error as the fuller fit sees it. When D is well
+    determined and small the change is small too; when the data cannot determine D (a short
+    arc, a poor attitude spread), D is not shown to be absent merely because no term of it is
+    significant, and the change, however large, is the honest measure of what the bias-only
+    fit may err by. ``max_D_over_sigma`` (any term of D, or of the rotation omega when the
+    check fits one, more than ``D_SIGNIFICANT`` sigmas from zero: ``D_significant``) says
+    whether the data show the omitted terms directly. Nothing is added when the fit with D
+    failed.
     """
     lay = full.layout
     d = full.x[lay.d]
@@ -219,9 +225,9 @@ def with_model_check(fit: Fit, full: Fit) -> Fit:
     z = float(np.max(np.abs(full.x[terms]) / t_sig))
     k = 3 * len(fit.layout.groups)
     change = fit.x[:k] - full.x[:k]
-    significant = bool(z > D_SIGNIFICANT) and full.failure is None
+    added = full.failure is None
     cov = fit.covariance.cov.copy()
-    if significant:
+    if added:
         cov[:k, :k] += np.diag(change**2)
     fit.covariance = dataclasses.replace(fit.covariance, cov=cov)
     fit.diagnostics["model_check"] = {
@@ -229,8 +235,9 @@ def with_model_check(fit: Fit, full: Fit) -> Fit:
         "max_D_over_sigma": z,
         "D": d_matrix(d).tolist(),
         "rotation_deg": np.degrees(full.x[lay.omega]).tolist() if lay.rotation else None,
+        "D_significant": bool(z > D_SIGNIFICANT),
         "bias_change_nT": change.reshape(-1, 3).tolist(),
-        "added_to_sigma": significant,
+        "added_to_sigma": added,
     }
     return fit
 

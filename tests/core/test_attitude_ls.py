@@ -190,7 +190,7 @@ def test_misaligned_mounting_is_caught_by_the_model_check(name: str) -> None:
     assert np.max(np.abs(res.bias_nT - truth)) > 25.0  # the error is real
     assert_honest(res, truth, floor_nT=0.0)
     clean, clean_truth, _ = _run(name.replace("misaligned", "day"))
-    assert not clean.diagnostics["model_check"]["added_to_sigma"]
+    assert not clean.diagnostics["model_check"]["D_significant"]
     np.testing.assert_allclose(clean.diagnostics["model_check"]["rotation_deg"], 0.0, atol=0.02)
     np.testing.assert_array_less(clean.sigma_nT, 12.0)
     np.testing.assert_array_less(np.abs(clean.bias_nT - clean_truth), 10.0)
