@@ -1,5 +1,5 @@
-"""Split-half drift check of a companion estimate (``twostep``, ``attitude_ls``): a model-order
-diagnostic of the bias polynomial.
+"""Split-half drift check and latest-data check of a companion estimate (``twostep``,
+``attitude_ls``): model-order diagnostics of the bias polynomial.
 
 The estimator is re-run on each half of the usable samples, at the same ``poly_degree``; the
 halves' Delta(t) are compared at the cut between them (half 1 at its end, half 2 at its start,
@@ -7,6 +7,15 @@ sigma from each half's coefficient covariance). Where they differ by more than
 ``DRIFT_SIGNIFICANT`` sigmas on any axis, the polynomial does not describe the bias: for a
 constant the drift extrapolated to the epoch is added in quadrature to sigma, for a higher
 degree the difference itself. Why and how: docs/methods_derivations.md, "Split-half drift check".
+
+The latest-data check (:func:`with_tail_check`) re-runs the estimator on the latest quarter,
+eighth and sixteenth of the usable samples alone and compares each with the estimate at the
+epoch (the end of the data, where both are given). A change of the bias late in the data (a
+step after a reset or a heater switched on) leaves both halves mostly before it: the robust
+fits reject the samples after it as outliers and the halves agree, while the bias the estimate
+reports for the epoch is the one before the change. Where a latest stretch differs by more than
+``TAIL_SIGNIFICANT`` sigmas on any axis, the largest such difference is added in quadrature to
+sigma on every axis.
 """
 
 from __future__ import annotations
@@ -25,6 +34,10 @@ from .result import BiasPolynomial, EstimateResult, ModeBias
 DRIFT_SIGNIFICANT = 3.0
 #: fewer usable samples than this per half: no check
 MIN_SAMPLES_PER_HALF = 200
+#: the latest stretches re-estimated alone, as fractions of the usable samples
+TAIL_FRACTIONS = (0.25, 0.125, 0.0625)
+#: a latest stretch differs from the estimate by this many sigmas: the bias changed late
+TAIL_SIGNIFICANT = 3.0
 
 
 def _mid_unix(r: EstimateResult) -> float:
@@ -170,3 +183,118 @@ def _per_mode_check(
         )
         out[mode] = [float(x) for x in m_extra]
     return out
+
+
+def _tail_extra(
+    full: tuple[FloatArray, FloatArray, NDArray[np.bool_]],
+    tail: tuple[FloatArray, FloatArray, NDArray[np.bool_]],
+    common_nT: float,
+    max_sigma_nT: float,
+) -> tuple[FloatArray, FloatArray]:
+    """(difference in sigmas, extra sigma) per axis of a latest stretch (bias, sigma, valid at
+    the epoch) against the estimate's: the extra is the difference on every axis valid in the
+    estimate where the stretch's sigma is at most ``max_sigma_nT``, when any such axis differs
+    by more than ``TAIL_SIGNIFICANT`` sigmas, else zero. The stretch's own validity is not
+    asked: a stretch of an orbit or two is too short to be an estimate of its own (too few
+    batches to measure its covariance), not too short to show a change. The sigma of the
+    difference is the two sigmas in quadrature without the reference-field error both share
+    (``common_nT``): more than that of a stretch nested in the data, a conservative test."""
+    (b0, s0, v0), (b1, s1, _) = full, tail
+    both = v0 & np.isfinite(b1) & (s1 <= max_sigma_nT)
+    sd = np.sqrt(np.clip(s0**2 + s1**2 - 2.0 * common_nT**2, 0.0, None))
+    z = np.where(both & (sd > 0), np.abs(b1 - b0) / np.where(sd > 0, sd, 1.0), 0.0)
+    changed = bool((both & (z > TAIL_SIGNIFICANT)).any())
+    return z, np.where(both & changed, np.abs(b1 - b0), 0.0)
+
+
+def _statistical_sigma(r: EstimateResult) -> FloatArray:
+    """The sigma of a common bias without what the model check added (the bias change of the
+    fit with D: the scale and alignment errors the latest stretch and the whole data absorb
+    alike, and on a short stretch poorly determined); what the test of a change compares."""
+    check = r.diagnostics.get("model_check") or {}
+    change = check.get("bias_change_nT") if check.get("added_to_sigma") else None
+    if not change or r.per_mode:
+        return np.asarray(r.sigma_nT, dtype=np.float64)
+    c = np.asarray(change[0], dtype=np.float64)
+    return np.asarray(np.sqrt(np.clip(r.sigma_nT**2 - c**2, 0.0, None)), dtype=np.float64)
+
+
+def with_tail_check(
+    ctx: Context, result: EstimateResult, run: Callable[[Context], EstimateResult]
+) -> EstimateResult:
+    """Apply the latest-data check (module docstring) to ``result`` of ``run(ctx)``."""
+    idx = np.flatnonzero(ctx.usable)
+    diag: dict[str, Any] = {
+        "test": "the latest quarter, eighth and sixteenth of the usable samples alone vs the "
+        "estimate, at the epoch"
+    }
+    result.diagnostics["tail_check"] = diag
+    me = ctx.config.model_error_nT
+    max_sigma = ctx.config.max_sigma_nT
+    constant = result.poly is None or result.poly.degree == 0
+    full_sigma = _statistical_sigma(result)  # both at the epoch, the end of the data
+    modes_full = dict(result.per_mode or {})
+    extra = np.zeros(3)
+    mode_extra: dict[str, FloatArray] = {m: np.zeros(3) for m in modes_full}
+    stretches: list[dict[str, Any]] = []
+    for frac in TAIL_FRACTIONS:
+        m = int(idx.size * frac)
+        if m < MIN_SAMPLES_PER_HALF:
+            continue
+        part = np.arange(idx[idx.size - m], ctx.n)
+        try:
+            sub = ctx.subset(part)
+            if not constant:  # a line over the stretch: a drift is followed, not taken for a step
+                sub = sub.with_config(sub.config.with_degree(result.method, 1))
+            tail = run(sub)
+            ctx.adopt_subset(part, sub)
+        except (EstimationInputError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            stretches.append({"fraction": frac, "checked": False, "reason": str(exc)})
+            continue
+        stat = _statistical_sigma(tail)
+        full = (result.bias_nT, full_sigma, result.valid_axes)
+        z, add = _tail_extra(full, (tail.bias_nT, stat, tail.valid_axes), me, max_sigma)
+        extra = np.maximum(extra, add)
+        for mode, mb in modes_full.items():
+            got = tail.per_mode.get(mode) if tail.per_mode else None
+            if got is not None:
+                _, m_add = _tail_extra(
+                    (mb.bias_nT, mb.sigma_nT, mb.valid_axes),
+                    (got.bias_nT, got.sigma_nT, got.valid_axes),
+                    me,
+                    max_sigma,
+                )
+                mode_extra[mode] = np.maximum(mode_extra[mode], m_add)
+        stretches.append(
+            {
+                "fraction": frac,
+                "checked": True,
+                "from_unix": tail.valid_from_unix,
+                "bias_nT": [float(x) for x in tail.bias_nT],
+                "sigma_nT": [float(x) for x in tail.sigma_nT],
+                "statistical_sigma_nT": [float(x) for x in stat],
+                "valid_axes": [bool(x) for x in tail.valid_axes],
+                "difference_sigma": [float(x) for x in z],
+            }
+        )
+    result.sigma_nT = np.sqrt(result.sigma_nT**2 + extra**2)
+    result.valid_axes = result.valid_axes & (result.sigma_nT <= max_sigma)
+    for mode, mb in modes_full.items():
+        sigma = np.sqrt(mb.sigma_nT**2 + mode_extra[mode] ** 2)
+        assert result.per_mode is not None
+        result.per_mode[mode] = ModeBias(
+            bias_nT=mb.bias_nT,
+            sigma_nT=sigma,
+            valid_axes=mb.valid_axes & (sigma <= max_sigma),
+            poly=mb.poly,
+        )
+    diag.update(
+        checked=any(st["checked"] for st in stretches),
+        stretches=stretches,
+        added_to_sigma_nT=[float(x) for x in extra],
+    )
+    if modes_full:
+        diag["per_mode_added_to_sigma_nT"] = {
+            m: [float(x) for x in e] for m, e in mode_extra.items()
+        }
+    return result

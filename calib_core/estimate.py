@@ -53,11 +53,13 @@ def _run(method: str, ctx: Context) -> EstimateResult:
 def _checked(
     method: str, ctx: Context, result: EstimateResult, run: Callable[[Context], EstimateResult]
 ) -> EstimateResult:
-    """The split-half drift check (constant-bias estimators) and the selection report."""
+    """The split-half drift check and the latest-data check (constant-bias estimators) and the
+    selection report."""
     if method in _CONSTANT_BIAS:
-        from ._drift import with_drift_check
+        from ._drift import with_drift_check, with_tail_check
 
         result = with_drift_check(ctx, result, run)
+        result = with_tail_check(ctx, result, run)
     result.selection = ctx.selection.report
     return result
 

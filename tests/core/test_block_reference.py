@@ -24,6 +24,7 @@ from calib_core import (
 )
 from calib_core import simulate as run_simulation
 from calib_core._block_reference import IgrfSplines
+from calib_core._drift import TAIL_FRACTIONS
 from calib_core.context import Context
 from tests.helpers.sim_cases import START
 
@@ -162,8 +163,9 @@ def test_auto_degree_reduces_the_data_once(method: str, monkeypatch: pytest.Monk
     assert tried >= 2
     if method == "orbit_geometry":
         assert calls == {"windows": 1, "blocks": 0}
-    else:  # the whole data and the two halves of the drift check, once each
-        assert calls == {"windows": 0, "blocks": 3}
+    else:  # the whole data, the two halves of the drift check and the latest stretches of
+        # the latest-data check, once each
+        assert calls == {"windows": 0, "blocks": 3 + len(TAIL_FRACTIONS)}
     chosen = auto.poly.degree_selection["chosen"]
     explicit = estimate(sim.telemetry, [sim.tle], cfg.with_degree(method, chosen), method=method)
     a, b = auto.to_dict(), explicit.to_dict()

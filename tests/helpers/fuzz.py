@@ -25,6 +25,9 @@ from schemathesis.specs.openapi.checks import (
     status_code_conformance,
 )
 
+#: seconds a generated request may take (an idle event stream is cut there)
+READ_TIMEOUT_S = 10.0
+
 CHECKS = [
     not_a_server_error,
     response_schema_conformance,
@@ -91,7 +94,9 @@ def _fuzz_operation(
         if operation.label == "DELETE /api/v1/keys/{key_id}" and params.get("key_id") == keep_key:
             params["key_id"] = keep_key + 1_000_000  # the fuzzer's own key stays usable
         try:
-            response = case.call(headers=headers)
+            # a read deadline: an event stream (GET /events) that sends no event would never
+            # end; at the deadline schemathesis keeps what it sent and checks that
+            response = case.call(headers=headers, timeout=READ_TIMEOUT_S)
         except Exception as exc:  # an unhandled error in the app: a client would get a 500
             report.cases += 1
             report.by_status[500] = report.by_status.get(500, 0) + 1
