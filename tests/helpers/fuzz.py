@@ -26,7 +26,9 @@ from schemathesis.specs.openapi.checks import (
 )
 
 #: seconds a generated request may take (an idle event stream is cut there)
-READ_TIMEOUT_S = 10.0
+READ_TIMEOUT_S = 2.0
+#: generated requests per mode for an event stream: each idle one lasts READ_TIMEOUT_S
+STREAM_EXAMPLES = 10
 
 CHECKS = [
     not_a_server_error,
@@ -62,13 +64,21 @@ def fuzz(
     report = FuzzReport()
     modes = [GenerationMode.POSITIVE] + ([GenerationMode.NEGATIVE] if negative else [])
     for result in schema.get_all_operations():
+        operation = result.ok()
+        examples = examples_per_operation
+        if _is_event_stream(operation):
+            examples = min(examples, STREAM_EXAMPLES)
         for mode in modes:
             # negative mode of an operation with nothing to break (no parameters): nothing to run
             with contextlib.suppress(hypothesis.errors.Unsatisfiable):
-                _fuzz_operation(
-                    result.ok(), mode, headers, examples_per_operation, seed, report, keep_key
-                )
+                _fuzz_operation(operation, mode, headers, examples, seed, report, keep_key)
     return report
+
+
+def _is_event_stream(operation: Any) -> bool:
+    """Whether the operation answers with server-sent events (it documents text/event-stream)."""
+    responses = operation.definition.raw.get("responses", {})
+    return any("text/event-stream" in (r.get("content") or {}) for r in responses.values())
 
 
 def _fuzz_operation(
