@@ -40,6 +40,28 @@ TAIL_FRACTIONS = (0.25, 0.125, 0.0625)
 TAIL_SIGNIFICANT = 3.0
 
 
+#: what an estimate of part of the data may raise: the check is then not possible there (the
+#: estimate itself stands)
+_PART_ERRORS = (EstimationInputError, ValueError, ArithmeticError, np.linalg.LinAlgError)
+
+
+def _run_part(
+    ctx: Context,
+    part: NDArray[np.intp],
+    run: Callable[[Context], EstimateResult],
+    degree_of: str | None = None,
+) -> EstimateResult:
+    """``run`` on the samples ``part`` of ``ctx`` (``degree_of``: that method at degree 1);
+    the subset's geometry is kept for the next method's run on the same samples. Raises one
+    of ``_PART_ERRORS`` when the part cannot be estimated."""
+    sub = ctx.subset(part)
+    if degree_of is not None:
+        sub = sub.with_config(sub.config.with_degree(degree_of, 1))
+    out = run(sub)
+    ctx.adopt_subset(part, sub)
+    return out
+
+
 def _mid_unix(r: EstimateResult) -> float:
     return 0.5 * (r.valid_from_unix + r.valid_to_unix)
 
@@ -102,11 +124,8 @@ def with_drift_check(
     halves: list[EstimateResult] = []
     for part in parts:
         try:
-            sub = ctx.subset(part)
-            halves.append(run(sub))
-            ctx.adopt_subset(part, sub)  # its geometry serves the next method's half too
-        except (EstimationInputError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
-            # the check is not possible (the estimate itself stands); say why
+            halves.append(_run_part(ctx, part, run))
+        except _PART_ERRORS as exc:  # say why
             diag["checked"] = False
             diag["reason"] = f"a half could not be estimated: {exc}"
             return result
@@ -232,7 +251,8 @@ def with_tail_check(
     me = ctx.config.model_error_nT
     max_sigma = ctx.config.max_sigma_nT
     constant = result.poly is None or result.poly.degree == 0
-    full_sigma = _statistical_sigma(result)  # both at the epoch, the end of the data
+    # compared at the epoch, the end of the data, where both give Delta
+    full = (result.bias_nT, _statistical_sigma(result), result.valid_axes)
     modes_full = dict(result.per_mode or {})
     extra = np.zeros(3)
     mode_extra: dict[str, FloatArray] = {m: np.zeros(3) for m in modes_full}
@@ -243,16 +263,12 @@ def with_tail_check(
             continue
         part = np.arange(idx[idx.size - m], ctx.n)
         try:
-            sub = ctx.subset(part)
-            if not constant:  # a line over the stretch: a drift is followed, not taken for a step
-                sub = sub.with_config(sub.config.with_degree(result.method, 1))
-            tail = run(sub)
-            ctx.adopt_subset(part, sub)
-        except (EstimationInputError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            # a line over the stretch for a polynomial: a drift is followed, not taken for a step
+            tail = _run_part(ctx, part, run, None if constant else result.method)
+        except _PART_ERRORS as exc:
             stretches.append({"fraction": frac, "checked": False, "reason": str(exc)})
             continue
         stat = _statistical_sigma(tail)
-        full = (result.bias_nT, full_sigma, result.valid_axes)
         z, add = _tail_extra(full, (tail.bias_nT, stat, tail.valid_axes), me, max_sigma)
         extra = np.maximum(extra, add)
         for mode, mb in modes_full.items():
