@@ -42,8 +42,37 @@ def _cli_key(served: Served, *args: str) -> str:
     return out.stdout.strip().splitlines()[-1]
 
 
+#: seconds the demo's estimation jobs may take, from the server's start, on a loaded machine
+DEMO_JOBS_S = 300.0
+
+
+def _demo_jobs_done(served: Served) -> None:
+    """Wait until no job is queued or running: the page lists the newest estimates
+    (``APPROVAL_ESTIMATES``), so demo jobs still finishing could push the chosen row off it
+    between the click and the page that confirms the approval."""
+    auth = {"Authorization": f"Bearer {served.admin_key}"}
+    while True:
+        open_jobs = sum(
+            int(
+                httpx.get(
+                    f"{served.base_url}/api/v1/jobs",
+                    params={"status": state, "limit": 1},
+                    headers=auth,
+                    timeout=30,
+                ).headers["x-total-count"]
+            )
+            for state in ("queued", "running")
+        )
+        if open_jobs == 0:
+            return
+        assert time.monotonic() - served.started < DEMO_JOBS_S, f"{open_jobs} jobs still open"
+        time.sleep(1.0)
+
+
 def _demo_page(page: Any, served: Served) -> str:
-    """Open DEMOSAT-1's page once an estimate can be approved; its path."""
+    """Open DEMOSAT-1's page once its demo jobs are done and an estimate can be approved; its
+    path."""
+    _demo_jobs_done(served)
     page.click("text=DEMOSAT-1")
     page.wait_for_url("**/ui/spacecraft/*")
     while page.locator("button.approve").count() == 0:
